@@ -1,0 +1,1 @@
+"""tsvec app: viser planning studio, robot replay and the ``tsvec`` command line."""
