@@ -1,0 +1,154 @@
+"""Linear solves with block-banded plus low-rank symmetric positive definite matrices.
+
+The Gauss–Newton matrix of a trajectory is ``A + Uᵀ U`` where ``A`` couples each waypoint with
+its two neighbours on either side (6×6 blocks, block bandwidth 2: smoothness uses second
+differences) and ``U`` (r × 6T) holds r dense rows (the ergodic Jacobian, kernel gradients).
+Grouping waypoints in pairs makes ``A`` block-tridiagonal with 12×12 blocks, which a block
+Cholesky factors in O(T) with a scan; the low-rank part is handled by Woodbury's identity:
+
+    (A + UᵀU)⁻¹ b = A⁻¹b − A⁻¹Uᵀ (I + U A⁻¹ Uᵀ)⁻¹ U A⁻¹ b.
+
+Nothing of size (6T)² is ever formed. Cost: O(T·r·12²) for ``A⁻¹Uᵀ`` and O(r²·6T) for the
+r×r capacitance matrix.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import jax_dataclasses as jdc
+
+
+def band_to_dense(band: jax.Array) -> jax.Array:
+    """(T, 3, 6, 6) symmetric block band -> dense (6T, 6T). Tests and small problems only."""
+    T = band.shape[0]
+    out = jnp.zeros((T, 6, T, 6), band.dtype)
+    t = jnp.arange(T)
+    for k in range(3):
+        tk = t[: T - k]
+        out = out.at[tk, :, tk + k, :].set(band[: T - k, k])
+        if k > 0:
+            out = out.at[tk + k, :, tk, :].set(jnp.swapaxes(band[: T - k, k], -1, -2))
+    return out.reshape(6 * T, 6 * T)
+
+
+def band_matvec(band: jax.Array, x: jax.Array) -> jax.Array:
+    """``A x`` for a block band (T, 3, 6, 6) and x (T, 6)."""
+    T = band.shape[0]
+    y = jnp.einsum("tij,tj->ti", band[:, 0], x)
+    for k in (1, 2):
+        y = y.at[: T - k].add(jnp.einsum("tij,tj->ti", band[: T - k, k], x[k:]))
+        y = y.at[k:].add(jnp.einsum("tji,tj->ti", band[: T - k, k], x[: T - k]))
+    return y
+
+
+def add_diagonal(band: jax.Array, mu: jax.Array) -> jax.Array:
+    """``A + μ I``."""
+    return band.at[:, 0].add(mu * jnp.eye(6, dtype=band.dtype))
+
+
+@jdc.pytree_dataclass
+class BandFactor:
+    """Block Cholesky factor of a pair-grouped block-tridiagonal matrix.
+
+    ``L`` (n, 12, 12) diagonal factors, ``C`` (n, 12, 12) sub-diagonal blocks (C[0] unused),
+    ``T`` (static) the original number of waypoints (padded to an even count).
+    """
+
+    L: jax.Array
+    C: jax.Array
+    T: jdc.Static[int]
+
+
+def _pair_blocks(band: jax.Array) -> tuple[jax.Array, jax.Array]:
+    T = band.shape[0]
+    if T % 2:
+        pad = jnp.zeros((1, 3, 6, 6), band.dtype).at[0, 0].set(jnp.eye(6, dtype=band.dtype))
+        band = jnp.concatenate([band, pad], axis=0)
+    n = band.shape[0] // 2
+    b = band.reshape(n, 2, 3, 6, 6)
+    d00, d01, d11 = b[:, 0, 0], b[:, 0, 1], b[:, 1, 0]
+    D = jnp.concatenate(
+        [
+            jnp.concatenate([d00, d01], axis=-1),
+            jnp.concatenate([jnp.swapaxes(d01, -1, -2), d11], axis=-1),
+        ],
+        axis=-2,
+    )
+    # Upper off-diagonal block between pair k and pair k+1 (rows 2k, 2k+1; cols 2k+2, 2k+3).
+    e00, e10, e11 = b[:, 0, 2], b[:, 1, 1], b[:, 1, 2]
+    E = jnp.concatenate(
+        [
+            jnp.concatenate([e00, jnp.zeros_like(e00)], axis=-1),
+            jnp.concatenate([e10, e11], axis=-1),
+        ],
+        axis=-2,
+    )
+    return D, E
+
+
+def band_cholesky(band: jax.Array) -> BandFactor:
+    """Factor an SPD block band (T, 3, 6, 6)."""
+    T = band.shape[0]
+    D, E = _pair_blocks(band)
+
+    def step(L_prev, inputs):
+        D_k, E_prev = inputs
+        # C_k = E_{k-1}ᵀ L_{k-1}^{-T}
+        C_k = jax.scipy.linalg.solve_triangular(L_prev, E_prev, lower=True).T
+        L_k = jnp.linalg.cholesky(D_k - C_k @ C_k.T)
+        return L_k, (L_k, C_k)
+
+    L0 = jnp.linalg.cholesky(D[0])
+    _, (Ls, Cs) = jax.lax.scan(step, L0, (D[1:], E[:-1]))
+    L = jnp.concatenate([L0[None], Ls], axis=0)
+    C = jnp.concatenate([jnp.zeros_like(L0)[None], Cs], axis=0)
+    return BandFactor(L=L, C=C, T=T)
+
+
+def band_solve(factor: BandFactor, b: jax.Array) -> jax.Array:
+    """Solve ``A x = b`` for b (T, 6) or (T, 6, m)."""
+    squeeze = b.ndim == 2
+    if squeeze:
+        b = b[..., None]
+    T, m = b.shape[0], b.shape[-1]
+    if T % 2:
+        b = jnp.concatenate([b, jnp.zeros((1, 6, m), b.dtype)], axis=0)
+    n = b.shape[0] // 2
+    bp = b.reshape(n, 12, m)
+    tri = jax.scipy.linalg.solve_triangular
+
+    def fwd(y_prev, inp):
+        L_k, C_k, b_k = inp
+        y = tri(L_k, b_k - C_k @ y_prev, lower=True)
+        return y, y
+
+    y0 = tri(factor.L[0], bp[0], lower=True)
+    _, ys = jax.lax.scan(fwd, y0, (factor.L[1:], factor.C[1:], bp[1:]))
+    y = jnp.concatenate([y0[None], ys], axis=0)
+
+    def bwd(x_next, inp):
+        L_k, C_next, y_k = inp
+        x = tri(L_k.T, y_k - C_next.T @ x_next, lower=False)
+        return x, x
+
+    x_last = tri(factor.L[-1].T, y[-1], lower=False)
+    _, xs = jax.lax.scan(bwd, x_last, (factor.L[:-1], factor.C[1:], y[:-1]), reverse=True)
+    x = jnp.concatenate([xs, x_last[None]], axis=0).reshape(2 * n, 6, m)[:T]
+    return x[..., 0] if squeeze else x
+
+
+def solve_banded_lowrank(band: jax.Array, U: jax.Array, b: jax.Array) -> jax.Array:
+    """Solve ``(A + UᵀU) x = b``; band (T, 3, 6, 6) SPD, U (r, T, 6), b (T, 6) -> x (T, 6)."""
+    factor = band_cholesky(band)
+    r = U.shape[0]
+    T = band.shape[0]
+    Ut = jnp.moveaxis(U, 0, -1)  # (T, 6, r)
+    Y = band_solve(factor, Ut)  # A⁻¹Uᵀ, (T, 6, r)
+    cap = jnp.eye(r, dtype=band.dtype) + jnp.einsum("atd,tdb->ab", U, Y)
+    x0 = band_solve(factor, b)
+    rhs = jnp.einsum("atd,td->a", U, x0)
+    cf = jax.scipy.linalg.cho_factor(cap, lower=True)
+    z = jax.scipy.linalg.cho_solve(cf, rhs)
+    del T
+    return x0 - jnp.einsum("tdb,b->td", Y, z)

@@ -1,0 +1,113 @@
+"""Damped Gauss–Newton on SE(3) (the paper's CHOMP-like "GN") and its batch version.
+
+One iteration for a trajectory X with linearisation ``r + J δ``:
+
+1. ``(JᵀJ + μ I) δ = −Jᵀ r``, solved with the block-banded + low-rank structure (``_linalg``);
+2. backtracking line search ``η = 1, ½, ¼ …`` on ``X ⊕ ηδ`` with the Armijo condition
+   ``V(X ⊕ ηδ) ≤ V(X) + c₁ η ∇Vᵀδ`` (the neighbour sets are recomputed at each trial point);
+3. adaptive damping: a full step (η = 1) shrinks μ by ``damping_down``, a shortened step grows it
+   by ``damping_up``, a failed search grows it by ``damping_up²`` and keeps X;
+4. the run stops when the relative decrease ``(V_old − V_new)/V_old`` of an accepted step falls
+   below ``tol`` (paper: 1e-4), when μ reaches ``damping_max``, or at the iteration cap.
+
+Batch GN runs N independent copies (vmapped): each trajectory has its own η, μ and stopping flag.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import jax_dataclasses as jdc
+
+from .. import _energy, _lie, _linalg
+from .._problem import Problem
+from ._common import MAP_BATCH, batched_energy
+
+
+@jdc.pytree_dataclass
+class GNParams:
+    damping: float | jax.Array = 1e-3
+    damping_up: float | jax.Array = 4.0
+    damping_down: float | jax.Array = 1.0 / 3.0
+    damping_min: float | jax.Array = 1e-7
+    damping_max: float | jax.Array = 1e5
+    tol: float | jax.Array = 1e-4
+    armijo: float | jax.Array = 1e-4
+    max_backtracks: jdc.Static[int] = 12
+
+
+@jdc.pytree_dataclass
+class GNState:
+    X: jax.Array  # (N, T, 7)
+    V: jax.Array  # (N,)
+    mu: jax.Array  # (N,)
+    done: jax.Array  # (N,) bool
+    iters: jax.Array  # (N,) int32, iterations performed until stopping
+
+
+def gn_init(problem: Problem, X0: jax.Array, params: GNParams) -> GNState:
+    N = X0.shape[0]
+    return GNState(
+        X=X0,
+        V=batched_energy(problem, X0),
+        mu=jnp.full((N,), params.damping, X0.dtype),
+        done=jnp.zeros((N,), bool),
+        iters=jnp.zeros((N,), jnp.int32),
+    )
+
+
+def _gn_step_one(problem: Problem, params: GNParams, X, V, mu, done, iters):
+    lin = _energy.linearize(problem, X)
+    g = _energy.gradient(lin)
+    band = _linalg.add_diagonal(_energy.gn_band(lin), mu)
+    delta = -_linalg.solve_banded_lowrank(band, _energy.lowrank_factor(lin), g)
+    slope = jnp.sum(g * delta)
+
+    def cond(c):
+        k, eta, _, V_new = c
+        ok = V_new <= V + params.armijo * eta * slope
+        return (k < params.max_backtracks) & ~(ok & jnp.isfinite(V_new))
+
+    def body(c):
+        k, eta, _, _ = c
+        eta = jnp.where(k == 0, 1.0, 0.5 * eta).astype(X.dtype)
+        Xn = _lie.normalize(_lie.rplus(X, eta * delta))
+        return k + 1, eta, Xn, _energy.energy(problem, Xn)
+
+    k, eta, X_new, V_new = jax.lax.while_loop(
+        cond, body, (jnp.int32(0), jnp.asarray(2.0, X.dtype), X, jnp.asarray(jnp.inf, X.dtype))
+    )
+    accepted = jnp.isfinite(V_new) & (V_new <= V + params.armijo * eta * slope) & (slope < 0)
+    rel = (V - V_new) / jnp.maximum(jnp.abs(V), 1e-30)
+    mu_new = jnp.where(
+        accepted,
+        jnp.where(k == 1, mu * params.damping_down, mu * params.damping_up),
+        mu * params.damping_up**2,
+    )
+    mu_new = jnp.clip(mu_new, params.damping_min, params.damping_max)
+    stop = (accepted & (rel < params.tol)) | (mu_new >= params.damping_max)
+    # Frozen trajectories keep everything.
+    X_out = jnp.where(done | ~accepted, X, X_new)
+    V_out = jnp.where(done | ~accepted, V, V_new)
+    return (
+        X_out,
+        V_out,
+        jnp.where(done, mu, mu_new),
+        done | stop,
+        jnp.where(done, iters, iters + 1),
+    )
+
+
+def gn_chunk(problem: Problem, state: GNState, params: GNParams, n_steps: int):
+    """``n_steps`` GN iterations for every trajectory; returns the state and V history (n, N)."""
+
+    def step(s: GNState, _):
+        out = jax.lax.map(
+            lambda a: _gn_step_one(problem, params, *a),
+            (s.X, s.V, s.mu, s.done, s.iters),
+            batch_size=MAP_BATCH,
+        )
+        s = GNState(*out)
+        return s, s.V
+
+    return jax.lax.scan(step, state, None, length=n_steps)
