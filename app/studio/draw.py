@@ -1,0 +1,161 @@
+"""Pure helpers that turn planner arrays into what viser draws (colors, segments, tables).
+
+All inputs are in the object frame; nothing here talks to viser, so it is unit-testable.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+ROI_RGB = np.array([40, 200, 90], dtype=np.float64)
+DIM_RGB = np.array([85, 88, 100], dtype=np.float64)
+PARTICLE_RGB = (90, 160, 255)
+BEST_RGB = (255, 140, 0)
+ZAXIS_RGB = (40, 90, 255)
+# Distinct colours for runs drawn side by side (Tableau 10).
+RUN_COLORS = [
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (127, 127, 127),
+    (188, 189, 34),
+    (23, 190, 207),
+]
+
+
+def roi_colors(roi: np.ndarray) -> np.ndarray:
+    """(P, 3) uint8: painted weight w blends dim grey (w = 0) into the ROI green (w = 1)."""
+    w = np.clip(np.asarray(roi, dtype=np.float64), 0.0, 1.0)[:, None]
+    return np.round(DIM_RGB * (1.0 - w) + ROI_RGB * w).astype(np.uint8)
+
+
+def _colormap(x: np.ndarray, name: str) -> np.ndarray:
+    import matplotlib
+
+    cmap = matplotlib.colormaps[name]
+    return (np.asarray(cmap(np.clip(x, 0.0, 1.0)))[:, :3] * 255).astype(np.uint8)
+
+
+def coverage_colors(coverage: np.ndarray, target: np.ndarray, mode: str) -> np.ndarray:
+    """(P, 3) uint8 heat map of a path's time density ``coverage`` (P,) against ``target`` (P,).
+
+    ``mode="coverage"``: the time density, normalised by its 99th percentile (inferno).
+    ``mode="difference"``: ``coverage - target`` on a diverging map (blue: less time than the
+    target asks for, red: more), symmetric around zero.
+    """
+    c = np.asarray(coverage, dtype=np.float64)
+    if mode == "difference":
+        d = c - np.asarray(target, dtype=np.float64)
+        s = np.quantile(np.abs(d), 0.99) or 1.0
+        return _colormap(0.5 + 0.5 * d / s, "coolwarm")
+    s = np.quantile(c, 0.99) or (c.max() or 1.0)
+    return _colormap(c / s, "inferno")
+
+
+def polyline_segments(paths: np.ndarray) -> np.ndarray:
+    """Waypoint positions (N, T, 3) -> line segments (N (T-1), 2, 3) float32."""
+    p = np.asarray(paths, dtype=np.float32)
+    if p.ndim == 2:
+        p = p[None]
+    seg = np.stack([p[:, :-1], p[:, 1:]], axis=2)  # (N, T-1, 2, 3)
+    return seg.reshape(-1, 2, 3)
+
+
+def quat_z_axes(wxyz: np.ndarray) -> np.ndarray:
+    """Third column of the rotation matrix (the tool z-axis) of quaternions (..., 4) wxyz."""
+    q = np.asarray(wxyz, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=-1)
+
+
+def z_axis_segments(poses: np.ndarray, length: float) -> np.ndarray:
+    """(T, 7) wxyz_xyz poses -> (T, 2, 3) segments from each waypoint along its z-axis."""
+    poses = np.asarray(poses, dtype=np.float64)
+    start = poses[:, 4:]
+    return np.stack([start, start + length * quat_z_axes(poses[:, :4])], axis=1).astype(np.float32)
+
+
+# ---- tables --------------------------------------------------------------------------------
+
+
+def _length(v: float, units: str) -> str:
+    """A length given in mesh units, shown in a readable physical unit."""
+    if not np.isfinite(v):
+        return "–"
+    if units == "m":
+        return f"{v * 1000:.2f} mm" if abs(v) < 1 else f"{v:.3f} m"
+    if units == "cm":
+        return f"{v * 10:.2f} mm"
+    if units == "mm":
+        return f"{v:.2f} mm"
+    return f"{v:.4g} (unitless)"
+
+
+METRIC_ROWS = [
+    # key, label, kind
+    ("V", "V (total energy)", "num"),
+    ("V_s", "V_s smoothness", "num"),
+    ("V_a", "V_a alignment", "num"),
+    ("V_f", "V_f attachment", "num"),
+    ("V_e", "V_e ergodic", "num"),
+    ("roi_covered_fraction", "ROI covered", "pct"),
+    ("time_over_roi_fraction", "time over ROI", "pct"),
+    ("sdf_abs_mean", "surface distance mean", "len"),
+    ("sdf_abs_max", "surface distance max", "len"),
+    ("align_deg_mean", "normal misalignment mean", "deg"),
+    ("align_deg_max", "normal misalignment max", "deg"),
+    ("path_length", "path length", "len"),
+    ("footprint_radius", "footprint radius", "len"),
+]
+
+
+def format_metric(value: float | None, kind: str, units: str) -> str:
+    if value is None:
+        return "–"
+    value = float(value)
+    if kind == "pct":
+        return f"{100 * value:.1f} %"
+    if kind == "deg":
+        return f"{value:.2f}°"
+    if kind == "len":
+        return _length(value, units)
+    return f"{value:.5g}"
+
+
+def metrics_table(metrics: dict, units: str, extra: dict[str, str] | None = None) -> str:
+    """Markdown table of one run's metrics (lengths in physical units)."""
+    rows = ["| metric | value |", "|---|---|"]
+    for key, label, kind in METRIC_ROWS:
+        if key in metrics:
+            rows.append(f"| {label} | {format_metric(metrics[key], kind, units)} |")
+    for k, v in (extra or {}).items():
+        rows.append(f"| {k} | {v} |")
+    return "\n".join(rows)
+
+
+def compare_table(runs: list, units_of) -> str:
+    """Markdown table with one column per run (runs: RunRecord list; units_of(run) -> units)."""
+    if not runs:
+        return "_No runs yet: paint an ROI and press **Plan**._"
+    head = "| | " + " | ".join(f"#{r.run_id} {r.request.method}" for r in runs) + " |"
+    rows = [head, "|---|" + "---|" * len(runs)]
+    keys = [
+        ("V", "V", "num"),
+        ("V_e", "V_e", "num"),
+        ("roi_covered_fraction", "ROI covered", "pct"),
+        ("time_over_roi_fraction", "time over ROI", "pct"),
+        ("sdf_abs_mean", "surface dist.", "len"),
+        ("align_deg_mean", "misalign.", "deg"),
+        ("path_length", "length", "len"),
+    ]
+    for key, label, kind in keys:
+        cells = [format_metric(r.metrics.get(key), kind, units_of(r)) for r in runs]
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+    rows.append("| iterations | " + " | ".join(str(r.iterations) for r in runs) + " |")
+    rows.append("| time | " + " | ".join(f"{r.seconds:.1f} s" for r in runs) + " |")
+    return "\n".join(rows)

@@ -1,0 +1,352 @@
+"""The work the studio's worker does, as plain functions on immutable inputs.
+
+Everything here runs on the worker thread (the only thread that touches JAX) and calls only
+``tsvec_core``'s API. Inputs are captured when the user presses a button; outputs are frozen
+dataclasses holding numpy arrays, so the GUI thread can draw them while the worker moves on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tsvec_core._errors import TsvecInputError
+
+from .catalog import SceneSource
+from .worker import JobContext
+
+PLAN_PARAM_LIMITS = {
+    # name: (min, max) -- checked before anything is compiled, so a typo cannot exhaust memory.
+    "n_particles": (1, 512),
+    "iters": (1, 100_000),
+    "steps": (3, 2000),
+    "kernel_length": (1e-6, 10.0),
+    "step": (1e-8, 100.0),
+    "report_every": (0.05, 60.0),
+    "init_noise": (0.0, 1.0),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class PreparedScene:
+    """A scene ready to paint (``sdf`` None until trained) — one per load generation."""
+
+    generation: int
+    source: SceneSource
+    scene: Any  # tsvec_core.Scene (object frame)
+    sdf: Any = None  # tsvec_core SdfModel
+    sdf_report: Any = None
+    scene_seconds: float = 0.0
+    sdf_seconds: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanRequest:
+    """Everything a plan needs, captured at submit time (GUI values are not read later)."""
+
+    generation: int
+    roi: np.ndarray  # (P,) float32
+    method: str
+    n_particles: int
+    iters: int
+    steps: int
+    kernel_length: float
+    step: float
+    seed: int
+    init_noise: float
+    report_every: float
+    weights: dict[str, float]
+
+
+@dataclasses.dataclass(frozen=True)
+class LiveSnapshot:
+    """One streamed plan state (object frame, read-only arrays)."""
+
+    job_id: int
+    iteration: int
+    total: int
+    poses: np.ndarray  # (N, T, 7) wxyz_xyz
+    V: np.ndarray  # (N,)
+    terms: dict[str, np.ndarray]  # each (N,)
+    best: int
+    elapsed: float
+    V_history: np.ndarray  # (K, 2): iteration, best V so far at that snapshot
+
+
+@dataclasses.dataclass(frozen=True)
+class RunRecord:
+    """A finished (or cancelled) plan of this session."""
+
+    run_id: int
+    job_id: int
+    generation: int
+    scene_name: str
+    request: PlanRequest
+    result: Any  # tsvec_core PlanResult
+    metrics: dict[str, float]
+    best_poses: np.ndarray  # (T, 7) wxyz_xyz object frame
+    particles: np.ndarray  # (N, T, 7)
+    V_history: np.ndarray  # (K,)
+    iterations: int
+    seconds: float
+    cancelled: bool
+    status: str  # the core's PlanResult.status (converged, max_iters, cancelled, diverged, …)
+    message: str
+    coverage: np.ndarray  # (P,) time density of the best path on the cloud, sums to 1
+    target_density: np.ndarray  # (P,) the ROI's target density, sums to 1
+
+    @property
+    def label(self) -> str:
+        flag = " (cancelled)" if self.cancelled else ""
+        if self.status == "diverged":
+            flag = " (diverged)"
+        v = self.metrics.get("V", float("nan"))
+        return f"#{self.run_id} {self.request.method} V={v:.4g}{flag}"
+
+
+def _readonly(a: Any) -> np.ndarray:
+    a = np.array(a, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+# ---- scene ---------------------------------------------------------------------------------
+
+
+def load_scene(
+    ctx: JobContext,
+    source: SceneSource,
+    *,
+    generation: int,
+    scene_config: Any,
+    cache_dir: Path,
+) -> PreparedScene:
+    """Load a mesh / colored cloud / benchmark scene and build its spectral basis."""
+    from tsvec_core._io import load_any
+    from tsvec_core._scene import (
+        load_benchmark_scene,
+        scene_from_colored_ply,
+        scene_from_mesh,
+    )
+
+    t0 = time.monotonic()
+    if source.kind == "benchmark":
+        ctx.progress(f"Preparing benchmark scene '{source.name}' (sampling, eigenbasis)…")
+        scene = load_benchmark_scene(source.name, config=scene_config, cache_dir=cache_dir)
+    else:
+        assert source.path is not None
+        ctx.progress(f"Reading {source.path.name}…")
+        obj = load_any(source.path)
+        ctx.check_cancelled()
+        ctx.progress(
+            f"Sampling {scene_config.n_points} points and computing {scene_config.n_eig} "
+            "Laplacian eigenfunctions…"
+        )
+        if hasattr(obj, "faces"):  # a triangle mesh
+            scene = scene_from_mesh(
+                obj, name=source.name, units=source.units, config=scene_config, cache_dir=cache_dir
+            )
+        else:  # a colored point cloud (benchmark format)
+            scene = scene_from_colored_ply(
+                source.path, config=scene_config, cache_dir=cache_dir, units=source.units
+            )
+    return PreparedScene(
+        generation=generation,
+        source=source,
+        scene=scene,
+        scene_seconds=time.monotonic() - t0,
+    )
+
+
+def train_scene_sdf(
+    ctx: JobContext, prepared: PreparedScene, *, sdf_config: Any, cache_dir: Path
+) -> PreparedScene:
+    """Fit (or load from the cache) the neural SDF of a prepared scene."""
+    from tsvec_core._sdf import train_sdf
+
+    scene = prepared.scene
+    ctx.progress(f"Training the neural SDF ({sdf_config.steps} steps; cached afterwards)…")
+    t0 = time.monotonic()
+    normals = scene.normals
+    if normals is None:
+        raise TsvecInputError(
+            f"scene '{scene.name}' has no normals and no mesh: the SDF cannot be trained"
+        )
+    sdf, report = train_sdf(
+        scene.points, normals, sdf_config, cache_dir=cache_dir, mesh=getattr(scene, "mesh", None)
+    )
+    return dataclasses.replace(
+        prepared, sdf=sdf, sdf_report=report, sdf_seconds=time.monotonic() - t0
+    )
+
+
+# ---- plan ----------------------------------------------------------------------------------
+
+
+def validate_request(req: PlanRequest, n_points: int) -> None:
+    """Reject bad parameters with a message naming the parameter (before any JAX work)."""
+    from tsvec_core._plan import METHODS
+
+    if req.method not in METHODS:
+        raise TsvecInputError(f"method '{req.method}' is not one of {', '.join(METHODS)}")
+    for name, (lo, hi) in PLAN_PARAM_LIMITS.items():
+        v = getattr(req, name)
+        if not (np.isfinite(v) and lo <= v <= hi):
+            raise TsvecInputError(f"{name}={v!r} must be in [{lo:g}, {hi:g}]")
+    for name, v in req.weights.items():
+        if not (np.isfinite(v) and 0.0 <= v <= 1e6):
+            raise TsvecInputError(f"weight {name}={v!r} must be a finite number in [0, 1e6]")
+    if req.roi.shape != (n_points,):
+        raise TsvecInputError("the ROI does not match the scene: repaint it")
+    if not np.any(req.roi > 0.1):
+        raise TsvecInputError(
+            "the region of interest is empty: paint some points on the surface (Paint tab: "
+            "click on the object, or Shift+drag a rectangle), or import an ROI PLY, then Plan"
+        )
+
+
+def plan_config(req: PlanRequest) -> Any:
+    """The core's PlanConfig for a request (fields the request does not set keep defaults)."""
+    from tsvec_core._plan import PlanConfig
+
+    return PlanConfig.fast(
+        req.method,
+        n_particles=int(req.n_particles),
+        iters=int(req.iters),
+        step=float(req.step),
+        kernel_length=float(req.kernel_length),
+        seed=int(req.seed),
+        init_noise=float(req.init_noise),
+        report_every=float(req.report_every),
+    )
+
+
+def coverage_density(
+    points: np.ndarray, mass: np.ndarray, positions: np.ndarray, sigma: float
+) -> np.ndarray:
+    """Where a path spends its time on the cloud: ``c_n ∝ m_n Σ_t exp(-‖p_n - x_t‖² / 2σ²)``.
+
+    Args: points (P, 3), mass (P,), positions (T, 3) waypoints, sigma footprint std (same units).
+    Returns: (P,) density summing to 1 (zeros if the path never comes near the surface).
+    """
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points)
+    c = np.zeros(len(points))
+    for x in positions:
+        idx = tree.query_ball_point(x, r=3.0 * sigma)
+        if idx:
+            d2 = np.sum((points[idx] - x) ** 2, axis=1)
+            c[idx] += np.exp(-0.5 * d2 / sigma**2)
+    c *= mass
+    s = c.sum()
+    return c / s if s > 0 else c
+
+
+def run_plan(
+    ctx: JobContext,
+    prepared: PreparedScene,
+    req: PlanRequest,
+    *,
+    run_id: int,
+    publish: Any,
+) -> RunRecord:
+    """Build the problem, run ``plan()`` streaming snapshots to ``publish``, compute metrics."""
+    from tsvec_core._plan import plan
+    from tsvec_core._problem import Weights, make_problem
+
+    validate_request(req, len(prepared.scene.points))
+    if prepared.sdf is None:
+        raise TsvecInputError("the scene's SDF is not trained yet: wait for 'Scene ready'")
+    scene = prepared.scene.with_roi(req.roi)
+    ctx.progress("Building the problem…", 0.0)
+    problem = make_problem(
+        scene, prepared.sdf, steps=int(req.steps), weights=Weights(**req.weights)
+    )
+    config = plan_config(req)
+    history: list[tuple[int, float]] = []
+    t0 = time.monotonic()
+    ctx.progress(f"Compiling / running {req.method}…", 0.0)
+
+    def on_progress(snap: Any) -> bool:
+        V = np.asarray(snap.V, dtype=np.float64)
+        best = int(snap.best)
+        vb = float(V[best]) if V.size else float("nan")
+        history.append((int(snap.iteration), vb))
+        live = LiveSnapshot(
+            job_id=ctx.job_id,
+            iteration=int(snap.iteration),
+            total=int(snap.total),
+            poses=_readonly(snap.poses),
+            V=_readonly(V),
+            terms={k: _readonly(v) for k, v in dict(snap.terms).items()},
+            best=best,
+            elapsed=float(snap.elapsed),
+            V_history=_readonly(np.asarray(history, dtype=np.float64)),
+        )
+        publish(live)
+        ctx.progress(
+            f"{req.method}: iteration {snap.iteration}/{snap.total}, V = {vb:.5g}",
+            snap.iteration / max(1, snap.total),
+        )
+        return not ctx.cancelled
+
+    result = plan(problem, config, on_progress=on_progress, units=str(scene.units))
+    seconds = time.monotonic() - t0
+    best = np.asarray(result.best_poses, dtype=np.float64)
+    if not np.all(np.isfinite(best)):
+        raise TsvecInputError(
+            "the optimisation diverged (non-finite poses): lower the step size or the weights"
+        )
+    metrics = {
+        k: float(v)
+        for k, v in dict(result.metrics).items()
+        if isinstance(v, int | float) and not isinstance(v, bool)
+    }
+    sigma = float(np.asarray(problem.footprint_sigma))
+    mass = np.asarray(scene.mass, dtype=np.float64)
+    target = np.asarray(req.roi, dtype=np.float64) * mass
+    return RunRecord(
+        run_id=run_id,
+        job_id=ctx.job_id,
+        generation=prepared.generation,
+        scene_name=str(scene.name),
+        request=req,
+        result=result,
+        metrics=metrics,
+        best_poses=_readonly(best),
+        particles=_readonly(result.particles),
+        V_history=_readonly(result.V_history),
+        iterations=int(result.iterations),
+        seconds=seconds,
+        cancelled=bool(result.cancelled) or ctx.cancelled,
+        status=str(result.status),
+        message=str(result.message),
+        coverage=_readonly(coverage_density(np.asarray(scene.points), mass, best[:, 4:], sigma)),
+        target_density=_readonly(target / max(target.sum(), 1e-300)),
+    )
+
+
+def warm_up(ctx: JobContext, prepared: PreparedScene, req: PlanRequest) -> float:
+    """Compile the planner for the current shapes with one chunk on a throw-away ROI."""
+    from tsvec_core._plan import plan
+    from tsvec_core._problem import Weights, make_problem
+
+    t0 = time.monotonic()
+    pts = np.asarray(prepared.scene.points)
+    # A ball of points around the first point: any non-empty ROI compiles the same program.
+    d = np.linalg.norm(pts - pts[0], axis=1)
+    roi = (d <= np.quantile(d, 0.05)).astype(np.float32)
+    scene = prepared.scene.with_roi(roi)
+    problem = make_problem(
+        scene, prepared.sdf, steps=int(req.steps), weights=Weights(**req.weights)
+    )
+    # Two iterations: the chunk length is a traced value, so this compiles every program a
+    # real run of the same shapes uses.
+    cfg = dataclasses.replace(plan_config(req), iters=2)
+    plan(problem, cfg, on_progress=lambda s: not ctx.cancelled)
+    return time.monotonic() - t0

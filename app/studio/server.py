@@ -1,0 +1,1272 @@
+"""The tsvec planning studio: a viser server with scene loading, ROI painting and live planning.
+
+Threads (see docs/app.md):
+
+* viser's event loop and callback pool run the GUI callbacks. They only read widgets, edit the
+  ROI (cheap numpy) and *submit* jobs; they never run JAX.
+* one :class:`~app.studio.worker.Worker` thread owns JAX: scene preparation, SDF training, JIT
+  warm-up and plans. It reports :class:`~app.studio.worker.JobEvent` objects to
+  :meth:`Studio._on_event`, which only stores them.
+* one "pump" thread draws the newest stored plan snapshot at most ``draw_hz`` times a second
+  (all particle polylines, the best one highlighted, progress, V and its terms, the V plot), so
+  a fast optimiser never floods the browser and a slow one never blocks the page.
+
+The session is shared: every browser sees the same scene, ROI, runs and progress (the GUI lives
+on the server). Every error reaches the user as a notification; the previous scene and results
+stay.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import logging
+import tempfile
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import viser
+
+from tsvec_core._errors import TsvecInputError
+
+from . import draw
+from .catalog import (
+    DEFAULT_UPLOAD_CAP_MB,
+    STATIC_MESH_DIR,
+    UNITS,
+    SceneSource,
+    benchmark_sources,
+    builtin_sources,
+    store_upload,
+)
+from .jobs import (
+    LiveSnapshot,
+    PlanRequest,
+    PreparedScene,
+    RunRecord,
+    load_scene,
+    run_plan,
+    train_scene_sdf,
+    validate_request,
+    warm_up,
+)
+from .painting import ROI_THRESHOLD, CameraView, RoiEditor, SurfacePicker
+from .worker import JobEvent, Worker, describe_exception
+
+log = logging.getLogger("tsvec.studio")
+
+UP_AXES = ("+y", "+z", "+x", "-y", "-z", "-x")
+TRAJECTORY_FORMATS = ("json", "csv", "npz")
+
+
+@dataclasses.dataclass
+class StudioOptions:
+    """How to run the studio.
+
+    Attributes:
+        data_dir: working folder: ``cache/`` (scene + SDF caches), ``uploads/``, ``jax_cache/``;
+            later ``results/``.
+        host, port: where to listen (port 0 picks a free port).
+        scene_config, sdf_config: core preparation settings (None: the core's defaults).
+        upload_cap_mb: largest accepted upload.
+        initial_scene: scene key to open on (default: the built-in pot, else the first entry).
+        warmup: compile the planner in the background once the first scene is ready.
+        plan_defaults: overrides for the Plan tab's initial values (``n_particles``, ``iters``,
+            ``steps``, ``chunk`` …), e.g. small values for tests.
+        mesh_dir: folder of built-in meshes (``static_meshes/``).
+        draw_hz: live redraw rate of the plan (>= 2 so updates arrive at least every 0.5 s).
+    """
+
+    data_dir: Path
+    host: str = "127.0.0.1"
+    port: int = 8080
+    scene_config: Any = None
+    sdf_config: Any = None
+    upload_cap_mb: float = DEFAULT_UPLOAD_CAP_MB
+    initial_scene: str | None = None
+    warmup: bool = True
+    plan_defaults: dict[str, Any] = dataclasses.field(default_factory=dict)
+    mesh_dir: Path = STATIC_MESH_DIR
+    draw_hz: float = 4.0
+    label: str = "tsvec studio"
+
+
+class Studio:
+    """The running studio (one viser server, one worker, one shared session)."""
+
+    def __init__(self, options: StudioOptions) -> None:
+        self.options = options
+        self.data_dir = Path(options.data_dir).expanduser().resolve()
+        self.cache_dir = self.data_dir / "cache"
+        self.upload_dir = self.data_dir / "uploads"
+        for d in (self.cache_dir, self.upload_dir):
+            d.mkdir(parents=True, exist_ok=True)
+
+        from tsvec_core._scene import SceneConfig
+        from tsvec_core._sdf import SdfConfig
+
+        self.scene_config = options.scene_config or SceneConfig()
+        self.sdf_config = options.sdf_config or SdfConfig()
+
+        self._lock = threading.RLock()
+        self._generation = 0
+        self.prepared: PreparedScene | None = None
+        self.picker: SurfacePicker | None = None
+        self.editor: RoiEditor | None = None
+        self.runs: list[RunRecord] = []
+        self.selected_run: RunRecord | None = None
+        self._live: LiveSnapshot | None = None
+        self._live_seq = 0
+        self._drawn_seq = 0
+        self.draw_count = 0  # live particle redraws sent to the browsers (tests read it)
+        self._job_status: dict[str, JobEvent] = {}
+        self._warm_key: tuple | None = None
+        self._warm_seconds: float | None = None
+        self._closed = threading.Event()
+        self._scene_ready = threading.Event()
+        self.sources: list[SceneSource] = []
+        self._run_selected_cbs: list[Callable[[RunRecord | None], None]] = []
+
+        self.server = viser.ViserServer(
+            host=options.host, port=options.port, label=options.label, verbose=False
+        )
+        self.server.gui.configure_theme(control_width="large", dark_mode=False)
+        self.worker = Worker(self._on_event)
+        self._build_gui()
+        self._register_pointer()
+        self.server.on_client_connect(self._on_connect)
+        self._pump = threading.Thread(target=self._pump_loop, name="tsvec-pump", daemon=True)
+        self._pump.start()
+        self.refresh_sources()
+        first = self._initial_source()
+        if first is not None:
+            self.load_source(first)
+        else:
+            self._set_status("No built-in meshes found: upload a mesh in the Scene tab.")
+
+    # ================================================================ lifecycle / helpers ====
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        host = self.options.host
+        shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+        return f"http://{shown}:{self.port}"
+
+    def close(self) -> None:
+        self._closed.set()
+        self.worker.shutdown(timeout=10)
+        try:
+            self.server.stop()
+        except Exception:
+            log.exception("stopping the viser server")
+
+    def wait_scene_ready(self, timeout: float = 300.0) -> bool:
+        """Block until the current scene has its SDF (tests and scripts)."""
+        return self._scene_ready.wait(timeout)
+
+    def notify(self, title: str, body: str, *, error: bool = False, client=None) -> None:
+        """Show a notification in one browser (``client``) or in all of them."""
+        (log.warning if error else log.info)("%s: %s", title, body)
+        clients = [client] if client is not None else list(self.server.get_clients().values())
+        for c in clients:
+            try:
+                c.add_notification(
+                    title,
+                    body,
+                    color="red" if error else "blue",
+                    auto_close_seconds=None if error else 6.0,
+                    with_close_button=True,
+                )
+            except Exception:
+                log.exception("could not notify client")
+
+    def _guard(self, what: str) -> Callable:
+        """Decorator for GUI callbacks: any exception becomes a notification to that client."""
+
+        def deco(fn: Callable) -> Callable:
+            @functools.wraps(fn)
+            def wrapped(event=None, *a, **kw):
+                try:
+                    return fn(event, *a, **kw)
+                except TsvecInputError as e:
+                    self.notify(what, str(e), error=True, client=getattr(event, "client", None))
+                except Exception as e:
+                    log.error("%s failed:\n%s", what, traceback.format_exc())
+                    self.notify(
+                        what,
+                        describe_exception(e),
+                        error=True,
+                        client=getattr(event, "client", None),
+                    )
+
+            return wrapped
+
+        return deco
+
+    def _set_status(self, text: str) -> None:
+        self._status_md.content = text
+
+    # ===================================================================== GUI layout =========
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        from tsvec_core._plan import METHODS
+        from tsvec_core._problem import Weights
+
+        self._methods = tuple(METHODS)
+        self._status_md = gui.add_markdown("**tsvec studio** — starting…")
+        self._job_progress = gui.add_progress_bar(0.0, animated=False, visible=False)
+        tabs = gui.add_tab_group()
+
+        # ---- Scene ------------------------------------------------------------------------
+        with tabs.add_tab("Scene", viser.Icon.BOX):
+            self._source_dd = gui.add_dropdown("Scene", ("(none)",))
+            self._load_btn = gui.add_button("Load scene", icon=viser.Icon.FOLDER_OPEN)
+            cap = self.options.upload_cap_mb
+            self._upload_btn = gui.add_upload_button(
+                "Upload mesh",
+                icon=viser.Icon.UPLOAD,
+                mime_type="*/*",
+                hint=f"OBJ, PLY (mesh or colored cloud), STL, OFF or GLB; at most {cap:g} MB",
+            )
+            self._scene_md = gui.add_markdown("")
+            with gui.add_folder("Units and size"):
+                self._units_dd = gui.add_dropdown("Units", UNITS, initial_value="unitless")
+                self._size_num = gui.add_number(
+                    "Longest side", 1.0, min=1e-9, step=0.001, hint="In the units above"
+                )
+                self._units_btn = gui.add_button("Apply units and size")
+            with gui.add_folder("View", expand_by_default=False):
+                self._up_dd = gui.add_dropdown("Up axis", UP_AXES, initial_value="+y")
+                self._show_mesh = gui.add_checkbox("Show mesh", True)
+                self._show_points = gui.add_checkbox("Show points", True)
+                self._point_size = gui.add_slider(
+                    "Point size", min=0.001, max=0.03, step=0.001, initial_value=0.008
+                )
+            with gui.add_folder("Preparation", expand_by_default=False):
+                self._npts_num = gui.add_number(
+                    "Points", int(self.scene_config.n_points), min=200, max=200_000, step=100
+                )
+                self._neig_num = gui.add_number(
+                    "Eigenfunctions", int(self.scene_config.n_eig), min=5, max=2000, step=5
+                )
+                self._sdf_steps_num = gui.add_number(
+                    "SDF steps", int(self.sdf_config.steps), min=10, max=100_000, step=100
+                )
+                gui.add_markdown("_Applied when a scene is (re)loaded; results are cached._")
+
+        # ---- Paint ------------------------------------------------------------------------
+        with tabs.add_tab("Paint", viser.Icon.BRUSH):
+            gui.add_markdown(
+                "**Click** the object to paint · **Ctrl+click** erases · **Shift+drag** a "
+                "rectangle (visible points) · drag to orbit."
+            )
+            self._paint_mode = gui.add_dropdown("Mode", ("Paint", "Erase"), initial_value="Paint")
+            self._click_paints = gui.add_checkbox("Clicks paint", True)
+            self._radius_units = gui.add_dropdown(
+                "Radius in", ("mm", "object units"), initial_value="object units"
+            )
+            self._radius = gui.add_slider(
+                "Brush radius", min=0.005, max=0.3, step=0.005, initial_value=0.05
+            )
+            self._rect_visible = gui.add_checkbox("Rectangle: visible points only", True)
+            self._edit_group = gui.add_button_group("Edit", ("Undo", "Redo", "Clear", "Invert"))
+            self._roi_md = gui.add_markdown("")
+            with gui.add_folder("ROI files"):
+                self._roi_upload = gui.add_upload_button(
+                    "Import ROI (colored PLY)",
+                    icon=viser.Icon.UPLOAD,
+                    hint="Benchmark format: green channel = ROI weight, matched to the "
+                    "nearest scene point",
+                )
+                self._roi_export = gui.add_button(
+                    "Export ROI (colored PLY)", icon=viser.Icon.DOWNLOAD
+                )
+
+        # ---- Plan -------------------------------------------------------------------------
+        w0 = Weights()
+        with tabs.add_tab("Plan", viser.Icon.ROUTE):
+            self._method_dd = gui.add_dropdown("Method", self._methods, initial_value="tsvec")
+            self._preset = gui.add_button_group("Preset", ("Fast (CPU)", "Paper settings"))
+            self._n_particles = gui.add_number("Particles", 8, min=1, max=512, step=1)
+            self._iters = gui.add_number("Iterations", 100, min=1, max=100_000, step=10)
+            self._steps = gui.add_number("Steps T", 100, min=3, max=2000, step=10)
+            self._kernel = gui.add_number("Kernel length", 0.05, min=1e-6, max=10.0, step=0.005)
+            self._step = gui.add_number("Step size", 0.1, min=1e-8, max=100.0, step=0.01)
+            self._seed = gui.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
+            with gui.add_folder("Weights", expand_by_default=False):
+                self._w = {
+                    k: gui.add_number(k, float(getattr(w0, k)), min=0.0, max=1e6, step=0.1)
+                    for k in ("smooth", "align", "attach", "ergodic")
+                }
+            with gui.add_folder("Advanced", expand_by_default=False):
+                self._init_noise = gui.add_number("Init noise", 0.005, min=0.0, max=1.0, step=0.001)
+                self._report_every = gui.add_number(
+                    "Update every (s)", 0.3, min=0.05, max=60.0, step=0.05
+                )
+            self._plan_btn = gui.add_button("Plan", color="green", icon=viser.Icon.PLAYER_PLAY)
+            self._cancel_btn = gui.add_button(
+                "Cancel", color="red", icon=viser.Icon.PLAYER_STOP, disabled=True
+            )
+            self._plan_progress = gui.add_progress_bar(0.0)
+            self._live_md = gui.add_markdown("_Not running._")
+            self._vplot = gui.add_uplot(
+                data=(np.array([0.0, 1.0]), np.array([np.nan, np.nan])),
+                series=(
+                    {"label": "iteration"},
+                    {"label": "best V", "stroke": "#ff8c00", "width": 2},
+                ),
+                title="V against iteration",
+                scales={"x": {"time": False}, "y": {"distr": 3}},
+                aspect=1.6,
+            )
+            self._show_particles = gui.add_checkbox("Show particles", True)
+
+        # ---- Results ----------------------------------------------------------------------
+        with tabs.add_tab("Results", viser.Icon.CHART_BAR):
+            self._run_dd = gui.add_dropdown("Run", ("(no runs yet)",))
+            self._color_dd = gui.add_dropdown(
+                "Point colors", ("ROI", "Coverage", "Coverage − target"), initial_value="ROI"
+            )
+            self._show_best = gui.add_checkbox("Show best trajectory", True)
+            self._show_frames = gui.add_checkbox("Show pose z-axes", True)
+            self._overlay = gui.add_checkbox("Overlay all runs", False)
+            self._format_dd = gui.add_dropdown("Format", TRAJECTORY_FORMATS, initial_value="json")
+            self._download_btn = gui.add_button(
+                "Download trajectory", icon=viser.Icon.DOWNLOAD, disabled=True
+            )
+            self._metrics_md = gui.add_markdown("_No run selected._")
+            with gui.add_folder("Compare runs"):
+                self._compare_md = gui.add_markdown(draw.compare_table([], lambda r: ""))
+
+        # ---- Robot (only when the robot package provides its tab) -------------------------
+        self._robot_tab = None
+        add_robot_tab = _robot_tab_factory()
+        if add_robot_tab is not None:
+            with tabs.add_tab("Robot", viser.Icon.ROBOT) as tab:
+                try:
+                    self._robot_tab = add_robot_tab(tab, self)
+                except Exception as e:
+                    log.error("robot tab failed:\n%s", traceback.format_exc())
+                    gui.add_markdown(f"Robot tab unavailable: {describe_exception(e)}")
+
+        self._apply_plan_defaults(self.options.plan_defaults)
+        self._wire_callbacks()
+
+    def _apply_plan_defaults(self, d: dict[str, Any]) -> None:
+        """Fill the Plan tab from the fast preset, then from explicit overrides."""
+        self._apply_preset("fast")
+        fields = {
+            "method": self._method_dd,
+            "n_particles": self._n_particles,
+            "iters": self._iters,
+            "steps": self._steps,
+            "kernel_length": self._kernel,
+            "step": self._step,
+            "seed": self._seed,
+            "init_noise": self._init_noise,
+            "report_every": self._report_every,
+        }
+        for k, v in d.items():
+            if k in fields:
+                fields[k].value = v
+            elif k in self._w:
+                self._w[k].value = v
+
+    def _apply_preset(self, which: str) -> None:
+        from tsvec_core._plan import PlanConfig
+
+        method = self._method_dd.value
+        cfg = PlanConfig.paper(method) if which == "paper" else PlanConfig.fast(method)
+        for name, handle in (
+            ("n_particles", self._n_particles),
+            ("iters", self._iters),
+            ("kernel_length", self._kernel),
+            ("step", self._step),
+            ("init_noise", self._init_noise),
+            ("report_every", self._report_every),
+            ("seed", self._seed),
+        ):
+            if hasattr(cfg, name):
+                handle.value = getattr(cfg, name)
+        steps = getattr(cfg, "steps", None)
+        self._steps.value = int(steps) if steps else (200 if which == "paper" else 100)
+
+    # ================================================================== callbacks =============
+    def _wire_callbacks(self) -> None:
+        g = self._guard
+
+        self._load_btn.on_click(g("Load scene")(lambda e: self._load_selected()))
+        self._upload_btn.on_upload(g("Upload")(self._on_upload))
+        self._units_btn.on_click(g("Units")(lambda e: self._apply_units()))
+        self._up_dd.on_update(g("View")(lambda e: self._apply_up()))
+        self._show_mesh.on_update(g("View")(lambda e: self._draw_scene_geometry()))
+        self._show_points.on_update(g("View")(lambda e: self._draw_scene_geometry()))
+        self._point_size.on_update(g("View")(lambda e: self._draw_scene_geometry()))
+        self._radius_units.on_update(g("Brush")(lambda e: self._update_radius_slider()))
+        self._edit_group.on_click(g("Edit ROI")(self._on_edit))
+        self._roi_upload.on_upload(g("Import ROI")(self._on_roi_import))
+        self._roi_export.on_click(g("Export ROI")(self._on_roi_export))
+        self._method_dd.on_update(g("Method")(lambda e: self._apply_preset("fast")))
+        self._preset.on_click(
+            g("Preset")(
+                lambda e: self._apply_preset("paper" if "Paper" in self._preset.value else "fast")
+            )
+        )
+        self._plan_btn.on_click(g("Plan")(self._on_plan))
+        self._cancel_btn.on_click(g("Cancel")(self._on_cancel))
+        self._show_particles.on_update(g("View")(lambda e: self._redraw_live(force=True)))
+        self._run_dd.on_update(g("Run")(lambda e: self._select_run_by_label(self._run_dd.value)))
+        for h in (self._color_dd, self._show_best, self._show_frames, self._overlay):
+            h.on_update(g("Results")(lambda e: self._draw_results()))
+        self._download_btn.on_click(g("Download trajectory")(self._on_download))
+
+    def _register_pointer(self) -> None:
+        scene = self.server.scene
+        scene.on_click()(self._guard("Paint")(lambda e: self._on_click(e, erase=None)))
+        scene.on_click(modifier="cmd/ctrl")(
+            self._guard("Erase")(lambda e: self._on_click(e, erase=True))
+        )
+        scene.on_click(modifier="shift")(
+            self._guard("Paint")(lambda e: self._on_click(e, erase=None))
+        )
+        scene.on_rect_select(modifier="shift")(self._guard("Rectangle select")(self._on_rect))
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        try:
+            self._place_camera(client)
+        except Exception:
+            log.exception("placing the camera of a new client")
+
+    # ================================================================== scenes ================
+    def refresh_sources(self) -> None:
+        self.sources = builtin_sources(self.options.mesh_dir) + benchmark_sources(self.data_dir)
+        extra = [s for s in getattr(self, "_uploads", [])]
+        labels = [s.label for s in self.sources + extra] or ["(none)"]
+        self._source_dd.options = labels
+
+    def _all_sources(self) -> list[SceneSource]:
+        return self.sources + list(getattr(self, "_uploads", []))
+
+    def _initial_source(self) -> SceneSource | None:
+        srcs = self._all_sources()
+        want = self.options.initial_scene
+        for s in srcs:
+            if want and (s.key == want or s.name == want):
+                return s
+        for s in srcs:
+            if s.kind == "builtin" and "pot" in s.name:
+                return s
+        return srcs[0] if srcs else None
+
+    def source_by_label(self, label: str) -> SceneSource | None:
+        for s in self._all_sources():
+            if s.label == label or s.key == label or s.name == label:
+                return s
+        return None
+
+    def _load_selected(self) -> None:
+        src = self.source_by_label(self._source_dd.value)
+        if src is None:
+            raise TsvecInputError("choose a scene in the list first (or upload a mesh)")
+        self.load_source(src)
+
+    def _on_upload(self, event) -> None:
+        f = self._upload_btn.value
+        path = store_upload(self.upload_dir, f.name, f.content, self.options.upload_cap_mb)
+        name = path.name.split("-", 1)[-1].rsplit(".", 1)[0]
+        src = SceneSource(
+            key=f"upload:{path.name}",
+            label=f"upload: {f.name}"[:60],
+            kind="upload",
+            name=name,
+            path=path,
+            units="unitless",
+            description=f"uploaded file {path.name.split('-', 1)[-1]}",
+        )
+        if not hasattr(self, "_uploads"):
+            self._uploads: list[SceneSource] = []
+        self._uploads.append(src)
+        self.refresh_sources()
+        self._source_dd.value = src.label
+        self.notify("Upload", f"{f.name}: {len(f.content) / 1e6:.2f} MB received, preparing…")
+        self.load_source(src)
+
+    def _current_scene_config(self) -> Any:
+        return dataclasses.replace(
+            self.scene_config,
+            n_points=int(self._npts_num.value),
+            n_eig=int(self._neig_num.value),
+        )
+
+    def _current_sdf_config(self) -> Any:
+        return dataclasses.replace(self.sdf_config, steps=int(self._sdf_steps_num.value))
+
+    def load_source(self, src: SceneSource) -> int:
+        """Prepare a scene in the background (latest request wins; the old scene stays usable
+        until the new one is ready). Returns the worker job id."""
+        with self._lock:
+            self._generation += 1
+            gen = self._generation
+        scene_cfg = self._current_scene_config()
+        sdf_cfg = self._current_sdf_config()
+        cache = self.cache_dir
+
+        def job(ctx):
+            prepared = load_scene(ctx, src, generation=gen, scene_config=scene_cfg, cache_dir=cache)
+            ctx.check_cancelled()
+            ctx.progress("Scene ready to paint; training the SDF…", payload=prepared)
+            return train_scene_sdf(ctx, prepared, sdf_config=sdf_cfg, cache_dir=cache)
+
+        self._set_status(f"Preparing **{src.label}**…")
+        return self.worker.submit(
+            "scene", f"Preparing '{src.label}'", job, preempts=("plan", "warmup")
+        )
+
+    def _install_scene(self, prepared: PreparedScene) -> None:
+        """Make a freshly prepared scene current (paintable); called on the worker thread."""
+        with self._lock:
+            if prepared.generation != self._generation:
+                return  # a newer load was requested meanwhile
+            sc = prepared.scene
+            if self.prepared is not None and self.prepared.generation == prepared.generation:
+                # Second report of the same load (now with the SDF): keep any units edit made
+                # while the SDF trained.
+                self.prepared = dataclasses.replace(prepared, scene=self.prepared.scene)
+                return
+            self.prepared = prepared
+            self._scene_ready.clear()
+            self.picker = SurfacePicker(
+                np.asarray(sc.points), _opt(sc.normals), getattr(sc, "mesh", None)
+            )
+            self.editor = RoiEditor(len(sc.points), np.asarray(sc.roi, dtype=np.float32))
+            self._live = None
+        units = str(getattr(sc, "units", "unitless"))
+        self._units_dd.value = units if units in UNITS else "unitless"
+        self._size_num.value = float(sc.scale)
+        self._update_radius_slider()
+        self._source_dd.value = prepared.source.label
+        self._clear_plan_nodes()
+        self._draw_scene_geometry()
+        self._update_scene_md()
+        self._update_roi_md()
+        for c in self.server.get_clients().values():
+            self._place_camera(c)
+
+    def _place_camera(self, client) -> None:
+        with self._lock:
+            prepared = self.prepared
+        up = _up_vector(self._up_dd.value)
+        center = np.array([0.5, 0.5, 0.5])
+        if prepared is not None:
+            pts = np.asarray(prepared.scene.points)
+            center = 0.5 * (pts.min(0) + pts.max(0))
+        # A three-quarter view from the +x/+z side, 2.2 object sizes away.
+        side = np.cross(up, [1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0, 0, 1.0])
+        side /= np.linalg.norm(side)
+        fwd = np.cross(side, up)
+        pos = center + 1.6 * side + 1.0 * fwd + 0.9 * up
+        client.camera.up_direction = tuple(up)
+        client.camera.position = tuple(pos)
+        client.camera.look_at = tuple(center)
+
+    def _apply_up(self) -> None:
+        up = self._up_dd.value
+        self.server.scene.set_up_direction(up)
+        for c in self.server.get_clients().values():
+            self._place_camera(c)
+
+    def _apply_units(self) -> None:
+        with self._lock:
+            prepared = self.prepared
+        if prepared is None:
+            raise TsvecInputError("no scene loaded")
+        units = self._units_dd.value
+        size = float(self._size_num.value)
+        if not (np.isfinite(size) and size > 0):
+            raise TsvecInputError(f"Longest side must be a positive number, got {size}")
+        sc = prepared.scene
+        k = size / float(sc.scale)
+        # Rescaling the mesh frame leaves the object frame (and so the basis, SDF and any
+        # planned poses) unchanged: only offset, scale and the unit label change.
+        new_scene = dataclasses.replace(
+            sc, units=units, scale=float(size), offset=np.asarray(sc.offset) * k
+        )
+        with self._lock:
+            if self.prepared is not prepared:
+                raise TsvecInputError("the scene changed meanwhile; apply again")
+            self.prepared = dataclasses.replace(prepared, scene=new_scene)
+        self._update_radius_slider()
+        self._update_scene_md()
+        self._draw_results()
+        self.notify("Units", f"Scene is now {size:g} {units} along its longest side.")
+
+    def _update_scene_md(self) -> None:
+        with self._lock:
+            p = self.prepared
+        if p is None:
+            self._scene_md.content = ""
+            return
+        sc = p.scene
+        pts = np.asarray(sc.points)
+        ext = (pts.max(0) - pts.min(0)) * float(sc.scale)
+        units = str(sc.units)
+        size = " × ".join(draw._length(float(e), units) for e in ext)
+        mesh = getattr(sc, "mesh", None)
+        lines = [
+            f"**{sc.name}** ({p.source.kind})",
+            f"- {len(pts)} points, {np.asarray(sc.evecs).shape[1]} eigenfunctions"
+            f" — {p.scene_seconds:.1f} s",
+            f"- size {size}",
+        ]
+        if mesh is not None:
+            lines.append(f"- mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
+        else:
+            lines.append("- no mesh: painting picks cloud points")
+        rep = p.sdf_report
+        if rep is not None:
+            cached = " (cached)" if getattr(rep, "cached", False) else ""
+            fit = draw._length(rep.mean_abs_surface * float(sc.scale), units)
+            lines.append(
+                f"- SDF: |f| on surface {fit}"
+                f", normal error {rep.mean_normal_angle_deg:.1f}° — {p.sdf_seconds:.1f} s{cached}"
+            )
+        else:
+            lines.append("- SDF: training…")
+        if p.source.description:
+            lines.append(f"- {p.source.description}")
+        self._scene_md.content = "\n".join(lines)
+
+    # ================================================================== painting ==============
+    def _radius_object(self) -> float:
+        r = float(self._radius.value)
+        if self._radius_units.value == "mm":
+            with self._lock:
+                p = self.prepared
+            mm = _mm_per_unit(str(p.scene.units)) if p is not None else None
+            if mm is None or p is None:
+                raise TsvecInputError("set the scene's units (Scene tab) to paint with mm radii")
+            return r / (mm * float(p.scene.scale))
+        return r
+
+    def _update_radius_slider(self) -> None:
+        with self._lock:
+            p = self.prepared
+        mm = _mm_per_unit(str(p.scene.units)) if p is not None else None
+        if self._radius_units.value == "mm" and mm is not None and p is not None:
+            size_mm = mm * float(p.scene.scale)
+            self._radius.min = max(0.1, round(size_mm * 0.002, 1))
+            self._radius.max = max(1.0, round(size_mm * 0.3))
+            self._radius.step = 0.5 if size_mm < 500 else 1.0
+            self._radius.value = float(np.clip(0.05 * size_mm, self._radius.min, self._radius.max))
+        else:
+            if self._radius_units.value == "mm":
+                self._radius_units.value = "object units"
+            self._radius.min, self._radius.max, self._radius.step = 0.005, 0.3, 0.005
+            self._radius.value = 0.05
+
+    def paint_ray(self, origin, direction, *, erase: bool = False) -> int:
+        """Paint (or erase) with the brush where a ray hits; returns the number of points hit.
+
+        Raises TsvecInputError when the ray misses or no scene is loaded.
+        """
+        with self._lock:
+            picker, editor = self.picker, self.editor
+        if picker is None or editor is None:
+            raise TsvecInputError("no scene to paint yet: wait for the scene to load")
+        hit = picker.pick(np.asarray(origin), np.asarray(direction))
+        if hit is None:
+            return 0
+        mask = picker.brush(hit, self._radius_object())
+        editor.apply(mask, erase=erase)
+        self._draw_cursor(hit)
+        self._roi_changed()
+        return int(mask.sum())
+
+    def _on_click(self, event, erase: bool | None) -> None:
+        if not self._click_paints.value:
+            return
+        if erase is None:
+            erase = self._paint_mode.value == "Erase"
+        self.paint_ray(event.ray_origin, event.ray_direction, erase=erase)
+
+    def _on_rect(self, event) -> None:
+        with self._lock:
+            picker, editor = self.picker, self.editor
+        if picker is None or editor is None:
+            raise TsvecInputError("no scene to paint yet: wait for the scene to load")
+        cam = CameraView.from_viser(event.client.camera)
+        mask = picker.rect(
+            cam, event.screen_min, event.screen_max, visible_only=self._rect_visible.value
+        )
+        editor.apply(mask, erase=self._paint_mode.value == "Erase")
+        self._roi_changed()
+
+    def _on_edit(self, event) -> None:
+        with self._lock:
+            editor = self.editor
+        if editor is None:
+            return
+        op = self._edit_group.value
+        changed = {
+            "Undo": editor.undo,
+            "Redo": editor.redo,
+            "Clear": editor.clear,
+            "Invert": editor.invert,
+        }[op]()
+        if changed:
+            self._roi_changed()
+        elif op in ("Undo", "Redo"):
+            self.notify("ROI", f"Nothing to {op.lower()}.", client=event.client)
+
+    def _roi_changed(self) -> None:
+        self._update_roi_md()
+        if self._color_dd.value != "ROI":
+            self._color_dd.value = "ROI"  # on_update redraws
+        self._draw_points()
+
+    def _update_roi_md(self) -> None:
+        with self._lock:
+            editor = self.editor
+        if editor is None:
+            self._roi_md.content = ""
+            return
+        n, P = editor.n_painted, len(editor.roi)
+        hint = "" if n else " — **paint the surface before planning**"
+        self._roi_md.content = f"ROI: **{n}** of {P} points ({100 * n / P:.1f} %){hint}"
+
+    def _on_roi_import(self, event) -> None:
+        from tsvec_core._io import load_colored_ply
+
+        with self._lock:
+            p, editor = self.prepared, self.editor
+        if p is None or editor is None:
+            raise TsvecInputError("load a scene before importing an ROI")
+        f = self._roi_upload.value
+        if not f.name.lower().endswith(".ply"):
+            raise TsvecInputError(f"ROI import '{f.name}': expected a colored .ply file")
+        path = store_upload(self.upload_dir, f.name, f.content, self.options.upload_cap_mb)
+        try:
+            cloud = load_colored_ply(path)
+        finally:
+            path.unlink(missing_ok=True)
+        roi = transfer_roi(
+            np.asarray(p.scene.points),
+            np.asarray(cloud.points),
+            np.asarray(cloud.roi),
+            offset=np.asarray(p.scene.offset),
+            scale=float(p.scene.scale),
+            spacing=self.picker.spacing if self.picker else 0.01,
+        )
+        if not np.any(roi > ROI_THRESHOLD):
+            raise TsvecInputError(
+                f"ROI import '{f.name}': no painted point lies on this scene's surface "
+                "(is it the same object, in the same frame and units?)"
+            )
+        editor.set(roi)
+        self._roi_changed()
+        self.notify("ROI", f"Imported {int(np.sum(roi > ROI_THRESHOLD))} ROI points from {f.name}.")
+
+    def _on_roi_export(self, event) -> None:
+        from tsvec_core._io import save_colored_ply
+
+        with self._lock:
+            p, editor = self.prepared, self.editor
+        if p is None or editor is None:
+            raise TsvecInputError("nothing to export: no scene loaded")
+        sc = p.scene
+        pts_mesh = np.asarray(sc.points) * float(sc.scale) + np.asarray(sc.offset)
+        with tempfile.TemporaryDirectory() as d:
+            out = Path(d) / f"{sc.name}_roi.ply"
+            save_colored_ply(out, pts_mesh, _opt(sc.normals), np.asarray(editor.roi))
+            data = out.read_bytes()
+        event.client.send_file_download(f"{sc.name}_roi.ply", data, save_immediately=True)
+
+    # ================================================================== planning ==============
+    def plan_request(self) -> PlanRequest:
+        """The Plan tab's values and the current ROI as an immutable request."""
+        with self._lock:
+            editor = self.editor
+            gen = self._generation
+        if editor is None:
+            raise TsvecInputError("no scene loaded yet")
+        return PlanRequest(
+            generation=gen,
+            roi=editor.roi,
+            method=str(self._method_dd.value),
+            n_particles=int(self._n_particles.value),
+            iters=int(self._iters.value),
+            steps=int(self._steps.value),
+            kernel_length=float(self._kernel.value),
+            step=float(self._step.value),
+            seed=int(self._seed.value),
+            init_noise=float(self._init_noise.value),
+            report_every=float(self._report_every.value),
+            weights={k: float(h.value) for k, h in self._w.items()},
+        )
+
+    def _on_plan(self, event) -> None:
+        self.submit_plan(self.plan_request())
+
+    def submit_plan(self, req: PlanRequest) -> int:
+        """Queue a plan (latest wins: a running plan is cancelled at its next chunk)."""
+        with self._lock:
+            p = self.prepared
+        if p is None or p.generation != req.generation:
+            raise TsvecInputError("the scene is still loading: wait until its points appear")
+        validate_request(req, len(p.scene.points))
+        with self._lock:
+            run_id = len(self.runs) + 1  # provisional; _add_run numbers runs in finishing order
+
+        def job(ctx):
+            with self._lock:
+                prepared = self.prepared
+            if prepared is None or prepared.generation != req.generation:
+                raise TsvecInputError("the scene changed after Plan was pressed: press Plan again")
+            return run_plan(ctx, prepared, req, run_id=run_id, publish=self._publish_live)
+
+        self._cancel_btn.disabled = False
+        queued = self.worker.busy("scene")
+        jid = self.worker.submit("plan", f"Plan ({req.method})", job, preempts=("warmup",))
+        if queued:
+            self._live_md.content = "_Queued: starts when the scene's SDF is ready._"
+        return jid
+
+    def _on_cancel(self, event) -> None:
+        if not self.worker.cancel("plan"):
+            self.notify("Cancel", "No plan is running.", client=event.client)
+
+    def _publish_live(self, snap: LiveSnapshot) -> None:
+        with self._lock:
+            self._live = snap
+            self._live_seq += 1
+
+    def _maybe_warm_up(self) -> None:
+        with self._lock:
+            p = self.prepared
+        if p is None or p.sdf is None or not self.options.warmup:
+            return
+        try:
+            req = dataclasses.replace(self.plan_request(), generation=p.generation)
+        except Exception:
+            return
+        key = (
+            len(p.scene.points),
+            np.asarray(p.scene.evecs).shape[1],
+            req.method,
+            req.n_particles,
+            req.steps,
+        )
+        if self._warm_key == key:
+            return
+
+        def job(ctx):
+            with self._lock:
+                prepared = self.prepared
+            if prepared is None or prepared.generation != req.generation:
+                return None
+            secs = warm_up(ctx, prepared, req)
+            return key, secs
+
+        self.worker.submit(
+            "warmup",
+            f"Warming up the JIT ({req.method}, {req.n_particles} particles, T={req.steps})",
+            job,
+        )
+
+    # ================================================================== events ================
+    def _on_event(self, ev: JobEvent) -> None:
+        """Worker thread: store results, update the status; heavy drawing is left to the pump."""
+        with self._lock:
+            self._job_status[ev.slot] = ev
+        if ev.slot == "scene":
+            if ev.kind == "progress" and isinstance(ev.payload, PreparedScene):
+                self._install_scene(ev.payload)
+            elif ev.kind == "done" and isinstance(ev.payload, PreparedScene):
+                self._install_scene(ev.payload)
+                with self._lock:
+                    current = self.prepared is not None and (
+                        self.prepared.generation == ev.payload.generation
+                    )
+                if current:
+                    self._scene_ready.set()
+                    self._update_scene_md()
+                    self._maybe_warm_up()
+            elif ev.kind == "error":
+                self.notify("Scene", ev.message, error=True)
+        elif ev.slot == "plan":
+            if ev.kind in ("done", "cancelled") and isinstance(ev.payload, RunRecord):
+                self._add_run(ev.payload)
+                if ev.payload.status == "diverged":
+                    self.notify("Plan diverged", ev.payload.message, error=True)
+            elif ev.kind == "error":
+                self.notify("Plan failed", ev.message, error=True)
+            if ev.kind in ("done", "cancelled", "error"):
+                if not self.worker.busy("plan"):
+                    self._cancel_btn.disabled = True
+                if ev.kind == "cancelled" and ev.payload is None:
+                    self._live_md.content = "_Cancelled._"
+        elif ev.slot == "warmup":
+            if ev.kind == "done" and ev.payload:
+                self._warm_key, self._warm_seconds = ev.payload
+            elif ev.kind == "error":
+                self.notify("JIT warm-up", ev.message, error=True)
+        self._update_status()
+
+    def _update_status(self) -> None:
+        with self._lock:
+            p = self.prepared
+            jobs = dict(self._job_status)
+        cur = self.worker.current()
+        parts = []
+        if p is not None:
+            parts.append(f"**{p.scene.name}**")
+            parts.append("SDF ✓" if p.sdf is not None else "SDF …")
+        if self._warm_seconds is not None:
+            parts.append(f"JIT warm ✓ ({self._warm_seconds:.0f} s)")
+        line = " · ".join(parts) or "**tsvec studio**"
+        busy = None
+        if cur is not None:
+            ev = jobs.get(cur[1])
+            msg = ev.message if ev is not None and ev.job_id == cur[0] and ev.message else cur[2]
+            el = time.monotonic() - _job_t0(ev) if ev is not None and ev.job_id == cur[0] else 0
+            busy = f"⏳ {msg} ({el:.0f} s)"
+            frac = ev.fraction if ev is not None and ev.job_id == cur[0] else None
+            self._job_progress.visible = True
+            self._job_progress.animated = frac is None
+            self._job_progress.value = 100.0 if frac is None else float(np.clip(100 * frac, 0, 100))
+        else:
+            self._job_progress.visible = False
+        self._set_status(line + ("\n\n" + busy if busy else "\n\nReady."))
+
+    # ================================================================== drawing ===============
+    def _pump_loop(self) -> None:
+        period = 1.0 / max(2.0, float(self.options.draw_hz))
+        last_status = 0.0
+        while not self._closed.wait(period):
+            try:
+                self._redraw_live()
+                now = time.monotonic()
+                if self.worker.current() is not None and now - last_status > 1.0:
+                    self._update_status()
+                    last_status = now
+            except Exception:
+                log.exception("live redraw failed (continuing)")
+
+    def _redraw_live(self, force: bool = False) -> None:
+        with self._lock:
+            snap, seq = self._live, self._live_seq
+            if snap is None or (seq == self._drawn_seq and not force):
+                return
+            self._drawn_seq = seq
+        scene = self.server.scene
+        poses = np.asarray(snap.poses)
+        with self.server.atomic():
+            if self._show_particles.value:
+                scene.add_line_segments(
+                    "/plan/particles",
+                    draw.polyline_segments(poses[..., 4:]),
+                    colors=draw.PARTICLE_RGB,
+                    thickness=1.5,
+                    thickness_units="screen",
+                )
+            else:
+                scene.remove_by_name("/plan/particles")
+            scene.add_line_segments(
+                "/plan/best",
+                draw.polyline_segments(poses[snap.best, :, 4:]),
+                colors=draw.BEST_RGB,
+                thickness=4.0,
+                thickness_units="screen",
+            )
+        self.draw_count += 1
+        terms = " · ".join(
+            f"{k} {float(np.asarray(v)[snap.best]):.4g}" for k, v in sorted(snap.terms.items())
+        )
+        self._plan_progress.value = float(
+            np.clip(100 * snap.iteration / max(1, snap.total), 0, 100)
+        )
+        self._live_md.content = (
+            f"Iteration **{snap.iteration}** / {snap.total} · {snap.elapsed:.1f} s · "
+            f"update #{self.draw_count}\n\n"
+            f"best V = **{float(snap.V[snap.best]):.5g}** (particle {snap.best} of {len(snap.V)})"
+            f"\n\n{terms}"
+        )
+        h = np.asarray(snap.V_history)
+        if len(h) >= 1:
+            x = h[:, 0] if len(h) > 1 else np.array([h[0, 0], h[0, 0] + 1])
+            y = h[:, 1] if len(h) > 1 else np.array([h[0, 1], h[0, 1]])
+            self._vplot.data = (x.astype(np.float64), np.maximum(y, 1e-12).astype(np.float64))
+
+    def _clear_plan_nodes(self) -> None:
+        for name in ("/plan/particles", "/plan/best", "/result", "/paint/cursor"):
+            self.server.scene.remove_by_name(name)
+
+    def _draw_scene_geometry(self) -> None:
+        with self._lock:
+            p = self.prepared
+        if p is None:
+            return
+        scene = self.server.scene
+        mesh = getattr(p.scene, "mesh", None)
+        if mesh is not None and self._show_mesh.value:
+            scene.add_mesh_simple(
+                "/scene/mesh",
+                vertices=np.asarray(mesh.vertices, dtype=np.float32),
+                faces=np.asarray(mesh.faces, dtype=np.uint32),
+                color=(205, 205, 215),
+                flat_shading=False,
+            )
+        else:
+            scene.remove_by_name("/scene/mesh")
+        self._draw_points()
+
+    def _point_colors(self) -> np.ndarray:
+        with self._lock:
+            editor, run = self.editor, self.selected_run
+            p = self.prepared
+        mode = self._color_dd.value
+        if run is not None and p is not None and run.generation == p.generation and mode != "ROI":
+            return draw.coverage_colors(
+                run.coverage,
+                run.target_density,
+                "difference" if "target" in mode else "coverage",
+            )
+        return draw.roi_colors(editor.roi if editor is not None else np.zeros(0))
+
+    def _draw_points(self) -> None:
+        with self._lock:
+            p = self.prepared
+        if p is None:
+            return
+        scene = self.server.scene
+        if not self._show_points.value:
+            scene.remove_by_name("/scene/points")
+            return
+        pts = np.asarray(p.scene.points, dtype=np.float32)
+        n = _opt(p.scene.normals)
+        if n is not None:  # lift the points off the mesh so that they are not hidden by it
+            pts = pts + 0.002 * np.asarray(n, dtype=np.float32)
+        scene.add_point_cloud(
+            "/scene/points",
+            points=pts,
+            colors=self._point_colors(),
+            point_size=float(self._point_size.value),
+            point_shape="circle",
+        )
+
+    def _draw_cursor(self, hit) -> None:
+        self.server.scene.add_icosphere(
+            "/paint/cursor",
+            radius=float(self._radius_object()),
+            color=(255, 220, 0),
+            opacity=0.25,
+            position=tuple(np.asarray(hit.point, dtype=np.float64)),
+        )
+
+    # ================================================================== results ===============
+    def _add_run(self, run: RunRecord) -> None:
+        with self._lock:
+            run = dataclasses.replace(run, run_id=len(self.runs) + 1)
+            self.runs.append(run)
+            self._live = None
+        self.server.scene.remove_by_name("/plan/particles")
+        self.server.scene.remove_by_name("/plan/best")
+        self._plan_progress.value = 100.0 if not run.cancelled else self._plan_progress.value
+        self._live_md.content = (
+            f"{'Cancelled' if run.cancelled else 'Finished'}: {run.iterations} iterations in "
+            f"{run.seconds:.1f} s, V = {run.metrics.get('V', float('nan')):.5g}"
+        )
+        self._run_dd.options = [r.label for r in self.runs]
+        self._run_dd.value = run.label  # fires on_update -> select
+        self.select_run(run)
+        self._compare_md.content = draw.compare_table(self.runs, self._units_of)
+
+    def _units_of(self, run: RunRecord) -> str:
+        with self._lock:
+            p = self.prepared
+        return (
+            str(p.scene.units) if p is not None and p.generation == run.generation else "unitless"
+        )
+
+    def _select_run_by_label(self, label: str) -> None:
+        for r in self.runs:
+            if r.label == label:
+                self.select_run(r)
+                return
+
+    def select_run(self, run: RunRecord | None) -> None:
+        with self._lock:
+            if run is self.selected_run:
+                changed = False
+            else:
+                changed = True
+            self.selected_run = run
+        self._download_btn.disabled = run is None
+        self._draw_results()
+        if changed:
+            for cb in list(self._run_selected_cbs):
+                try:
+                    cb(run)
+                except Exception:
+                    log.exception("run-selected callback failed")
+
+    def on_run_selected(self, cb: Callable[[RunRecord | None], None]) -> None:
+        """Call ``cb(run)`` whenever the selected run changes (for the robot tab)."""
+        self._run_selected_cbs.append(cb)
+
+    def _draw_results(self) -> None:
+        with self._lock:
+            run, p = self.selected_run, self.prepared
+            runs = list(self.runs)
+        scene = self.server.scene
+        scene.remove_by_name("/result")
+        self._draw_points()
+        if run is None or p is None:
+            self._metrics_md.content = "_No run selected._"
+            return
+        units = self._units_of(run)
+        same_scene = run.generation == p.generation
+        extra = {
+            "method": run.request.method,
+            "particles × iterations": f"{run.request.n_particles} × {run.iterations}",
+            "steps T": str(run.request.steps),
+            "time": f"{run.seconds:.1f} s",
+        }
+        self._metrics_md.content = f"**{run.label}** on {run.scene_name}\n\n" + draw.metrics_table(
+            run.metrics, units, extra
+        )
+        if not same_scene:
+            return
+        if self._overlay.value:
+            for r in runs:
+                if r.generation != p.generation:
+                    continue
+                color = draw.RUN_COLORS[(r.run_id - 1) % len(draw.RUN_COLORS)]
+                scene.add_line_segments(
+                    f"/result/overlay/run{r.run_id}",
+                    draw.polyline_segments(np.asarray(r.best_poses)[:, 4:]),
+                    colors=color,
+                    thickness=3.0,
+                    thickness_units="screen",
+                )
+        if self._show_best.value:
+            scene.add_line_segments(
+                "/result/best",
+                draw.polyline_segments(np.asarray(run.best_poses)[:, 4:]),
+                colors=draw.BEST_RGB,
+                thickness=4.0,
+                thickness_units="screen",
+            )
+        if self._show_frames.value:
+            poses = np.asarray(run.best_poses)
+            scene.add_line_segments(
+                "/result/zaxes",
+                draw.z_axis_segments(poses, length=0.04),
+                colors=draw.ZAXIS_RGB,
+                thickness=2.0,
+                thickness_units="screen",
+            )
+            every = max(1, len(poses) // 25)
+            scene.add_batched_axes(
+                "/result/frames",
+                batched_wxyzs=poses[::every, :4].astype(np.float32),
+                batched_positions=poses[::every, 4:].astype(np.float32),
+                axes_length=0.025,
+                axes_radius=0.0015,
+            )
+
+    def trajectory_file(self, run: RunRecord, fmt: str) -> tuple[str, bytes]:
+        """``(file name, bytes)`` of a run's trajectory in ``json`` | ``csv`` | ``npz``."""
+        from tsvec_core._trajectory_io import trajectory_bytes
+
+        with self._lock:
+            p = self.prepared
+        if p is None or p.generation != run.generation:
+            raise TsvecInputError(
+                "this run belongs to another scene: reload that scene to download it"
+            )
+        scene = p.scene.with_roi(run.request.roi)
+        data = trajectory_bytes(
+            fmt,
+            run.result,
+            scene=scene,
+            metrics=run.metrics,
+            method=run.request.method,
+            config=run.result.config,
+            particles=np.asarray(run.particles),
+        )
+        return f"{scene.name}_run{run.run_id}_{run.request.method}.{fmt}", data
+
+    def _on_download(self, event) -> None:
+        with self._lock:
+            run = self.selected_run
+        if run is None:
+            raise TsvecInputError("no run to download: press Plan first")
+        name, data = self.trajectory_file(run, self._format_dd.value)
+        event.client.send_file_download(name, data, save_immediately=True)
+
+
+# ===================================================================== module helpers =======
+def _opt(a):
+    return None if a is None else np.asarray(a)
+
+
+def _job_t0(ev: JobEvent | None) -> float:
+    return time.monotonic() - ev.elapsed if ev is not None else time.monotonic()
+
+
+def _up_vector(name: str) -> np.ndarray:
+    v = np.zeros(3)
+    v["xyz".index(name[-1])] = -1.0 if name.startswith("-") else 1.0
+    return v
+
+
+def _mm_per_unit(units: str) -> float | None:
+    return {"m": 1000.0, "cm": 10.0, "mm": 1.0}.get(units)
+
+
+def transfer_roi(
+    scene_points: np.ndarray,
+    file_points_mesh: np.ndarray,
+    file_roi: np.ndarray,
+    *,
+    offset: np.ndarray,
+    scale: float,
+    spacing: float,
+) -> np.ndarray:
+    """ROI weights of a colored cloud (mesh frame) carried to the scene's points (object frame).
+
+    Each scene point takes the weight of its nearest file point when that point lies within
+    ``max(3 * spacing, 0.01)`` object units, else 0.
+    """
+    from scipy.spatial import cKDTree
+
+    fp = (np.asarray(file_points_mesh, dtype=np.float64) - offset) / scale
+    d, i = cKDTree(fp).query(np.asarray(scene_points, dtype=np.float64), k=1)
+    roi = np.where(d <= max(3.0 * spacing, 0.01), np.asarray(file_roi, dtype=np.float32)[i], 0.0)
+    return np.clip(roi, 0.0, 1.0).astype(np.float32)
+
+
+def _robot_tab_factory():
+    """``app.robot``'s studio hook ``add_robot_tab(tab, studio)`` if that package provides one."""
+    try:
+        import importlib
+
+        mod = importlib.import_module("app.robot")
+    except Exception:
+        return None
+    fn = getattr(mod, "add_robot_tab", None)
+    if fn is None:
+        try:
+            fn = getattr(importlib.import_module("app.robot.studio_tab"), "add_robot_tab", None)
+        except Exception:
+            fn = None
+    return fn if callable(fn) else None
