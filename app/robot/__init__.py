@@ -1,0 +1,69 @@
+"""Robot replay: the Franka Panda (MuJoCo Menagerie, Apache-2.0) with a pen, object placement,
+reachability, sequential IK with mink, and joint-trajectory export. See docs/robot.md.
+
+Typical use::
+
+    from app.robot import load_panda, default_placement, replay_ik, export_joint_json
+    model = load_panda(0.10, object_mesh=mesh, object_scale=1.0)
+    placement = default_placement(mesh.bounds, 1.0)
+    result = replay_ik(model, placement, poses)       # poses: (T, 7) [x,y,z,qw,qx,qy,qz]
+    export_joint_json("joints.json", result, placement=placement)
+"""
+
+from ._export import (
+    JointTrajectory,
+    export_joint_csv,
+    export_joint_json,
+    load_joint_csv,
+    load_joint_json,
+)
+from ._ik import IkConfig, IkResult, find_collisions, solve_ik, time_stamps
+from ._model import PandaModel, body_poses, load_panda, robot_visuals
+from ._placement import (
+    Placement,
+    default_placement,
+    parse_placement,
+    placement_at,
+    poses_to_tool_targets,
+    unit_scale,
+)
+from ._reach import (
+    PlacementSuggestion,
+    ReachReport,
+    check_reachability,
+    replay_ik,
+    suggest_placement,
+)
+from ._trajectory import PoseTrajectory, read_trajectory
+from .cli_ik import ik_main
+
+__all__ = [
+    "IkConfig",
+    "IkResult",
+    "JointTrajectory",
+    "PandaModel",
+    "Placement",
+    "PlacementSuggestion",
+    "PoseTrajectory",
+    "ReachReport",
+    "body_poses",
+    "check_reachability",
+    "default_placement",
+    "export_joint_csv",
+    "export_joint_json",
+    "find_collisions",
+    "ik_main",
+    "load_joint_csv",
+    "load_joint_json",
+    "load_panda",
+    "parse_placement",
+    "placement_at",
+    "poses_to_tool_targets",
+    "read_trajectory",
+    "replay_ik",
+    "robot_visuals",
+    "solve_ik",
+    "suggest_placement",
+    "time_stamps",
+    "unit_scale",
+]
