@@ -1,0 +1,218 @@
+"""Tests for the neural SDF (tsvec_core._sdf).
+
+Training configs here are smaller than the default to keep the file under ~90 s; each bound is
+what that config reaches with margin (see docs/sdf.md for the default config's numbers).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+from tsvec_core._errors import TsvecInputError
+from tsvec_core._sdf import (
+    SdfConfig,
+    SdfModel,
+    _init_model,
+    load_sdf,
+    save_sdf,
+    sdf_fit_report,
+    sdf_value,
+    sdf_value_and_grad,
+    train_sdf,
+)
+
+MESH_DIR = Path(
+    os.environ.get(
+        "TSVEC_MESH_DIR", Path(__file__).resolve().parents[1] / ".." / "shared" / "meshes"
+    )
+)
+
+# Small sphere config: 600 steps of a 64-wide net (a few seconds on 2 cores).
+SPHERE_CFG = SdfConfig(width=64, depth=4, steps=600, batch=512, seed=0)
+# Bunny config: the default width/batch with fewer steps.
+BUNNY_CFG = SdfConfig(width=64, depth=4, steps=1000, batch=1024, seed=0)
+
+
+def _sphere(n: int, seed: int, c=0.5, r=0.3) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return (c + r * d).astype(np.float32), d.astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def sphere_fit(tmp_path_factory):
+    p, n = _sphere(4000, seed=1)
+    cache = tmp_path_factory.mktemp("sdf_cache")
+    model, rep = train_sdf(p, n, SPHERE_CFG, cache_dir=cache)
+    return p, n, cache, model, rep
+
+
+@pytest.fixture(scope="module")
+def bunny_obj() -> trimesh.Trimesh:
+    path = MESH_DIR / "bunny_closed.obj"
+    if not path.exists():
+        pytest.skip(f"benchmark mesh missing: {path}")
+    m = trimesh.load(path, force="mesh")
+    lo, hi = m.bounds
+    m.apply_translation(-lo)
+    m.apply_scale(1.0 / float(np.max(hi - lo)))
+    return m
+
+
+def test_geometric_init_is_sphere_of_radius_half():
+    model = _init_model(0, 128, 4)
+    f = jax.vmap(sdf_value, in_axes=(None, 0))
+    c = jnp.full((3,), 0.5)
+    # IGR's init is only approximately a sphere: centre ≈ -0.5 and a zero crossing near r=0.5.
+    assert float(sdf_value(model, c)) < -0.3
+    d = jnp.asarray(_sphere(200, 0, r=1.0)[1])
+    assert np.all(np.asarray(f(model, c + 0.8 * d)) > 0.0)
+    assert np.all(np.asarray(f(model, c + 0.2 * d)) < 0.0)
+
+
+def test_sphere_fit(sphere_fit):
+    _, _, _, model, rep = sphere_fit
+    assert rep.source == "points" and not rep.cached and rep.steps == SPHERE_CFG.steps
+    # Report is on held-out training points; check on fresh analytic points too.
+    p2, n2 = _sphere(2000, seed=99)
+    mean_abs, ang = sdf_fit_report(model, p2, n2)
+    assert mean_abs < 2e-3, mean_abs
+    assert ang < 2.0, ang
+    assert rep.mean_abs_surface < 2e-3 and rep.mean_normal_angle_deg < 2.0, rep
+    assert float(sdf_value(model, jnp.full((3,), 0.5))) < -0.2  # true value -0.3
+    assert float(sdf_value(model, jnp.zeros(3))) > 0.3  # true value √0.75 - 0.3 = 0.566
+    # Off the surface it is close to a distance (eikonal term): check at r = 0.4 and 0.2.
+    d = n2[:200]
+    out = jax.vmap(sdf_value, in_axes=(None, 0))(model, jnp.asarray(0.5 + 0.4 * d))
+    inn = jax.vmap(sdf_value, in_axes=(None, 0))(model, jnp.asarray(0.5 + 0.2 * d))
+    assert np.allclose(np.asarray(out), 0.1, atol=0.02)
+    assert np.allclose(np.asarray(inn), -0.1, atol=0.02)
+
+
+def test_value_and_grad_consistent_and_smooth(sphere_fit):
+    _, _, _, model, _ = sphere_fit
+    p = jnp.array([0.5, 0.5, 0.82])
+    f, g = jax.jit(sdf_value_and_grad)(model, p)
+    assert g.shape == (3,) and f.shape == ()
+    np.testing.assert_allclose(float(f), float(sdf_value(model, p)), rtol=1e-6)
+    # Finite differences of the gradient agree with the Hessian (C^2, no kinks).
+    h = jax.hessian(sdf_value, argnums=1)(model, p)
+    assert h.shape == (3, 3) and np.all(np.isfinite(np.asarray(h)))
+    eps = 1e-3
+    for k in range(3):
+        e = jnp.zeros(3).at[k].set(eps)
+        fd = (sdf_value_and_grad(model, p + e)[1] - sdf_value_and_grad(model, p - e)[1]) / (2 * eps)
+        np.testing.assert_allclose(np.asarray(fd), np.asarray(h[:, k]), atol=0.05)
+    # The sphere's Hessian at the surface has eigenvalues ≈ 1/r = 3.3 tangentially, 0 radially.
+    ev = np.sort(np.linalg.eigvalsh(np.asarray(h)))
+    assert abs(ev[0]) < 0.8 and 2.0 < ev[1] < 5.0 and 2.0 < ev[2] < 5.0, ev
+
+
+def test_cache_hit_returns_same_params(sphere_fit):
+    p, n, cache, model, _ = sphere_fit
+    m2, rep2 = train_sdf(p, n, SPHERE_CFG, cache_dir=cache)
+    assert rep2.cached and rep2.train_seconds == 0.0
+    for (w1, b1), (w2, b2) in zip(model.layers, m2.layers, strict=True):
+        np.testing.assert_array_equal(np.asarray(w1), np.asarray(w2))
+        np.testing.assert_array_equal(np.asarray(b1), np.asarray(b2))
+    assert m2.skip == model.skip and m2.beta == model.beta
+    files = list(Path(cache).glob("sdf-*.npz"))
+    assert len(files) == 1 and len(files[0].stem) == len("sdf-") + 64
+
+
+def test_cache_key_depends_on_config_and_data(sphere_fit, tmp_path):
+    p, n, _, _, _ = sphere_fit
+    tiny = SdfConfig(width=16, depth=2, steps=5, batch=64)
+    _, r1 = train_sdf(p, n, tiny, cache_dir=tmp_path)
+    _, r2 = train_sdf(p, n, SdfConfig(width=16, depth=2, steps=6, batch=64), cache_dir=tmp_path)
+    q = p.copy()
+    q[0, 0] += 1e-4
+    _, r3 = train_sdf(q, n, tiny, cache_dir=tmp_path)
+    _, r4 = train_sdf(p, n, tiny, cache_dir=tmp_path)
+    assert not r1.cached and not r2.cached and not r3.cached and r4.cached
+    assert len(list(tmp_path.glob("sdf-*.npz"))) == 3
+
+
+def test_corrupt_cache_retrains(sphere_fit, tmp_path):
+    p, n, _, _, _ = sphere_fit
+    tiny = SdfConfig(width=16, depth=2, steps=5, batch=64)
+    m1, r1 = train_sdf(p, n, tiny, cache_dir=tmp_path)
+    (f,) = tmp_path.glob("sdf-*.npz")
+    f.write_bytes(b"not a zip file")
+    m2, r2 = train_sdf(p, n, tiny, cache_dir=tmp_path)
+    assert not r1.cached and not r2.cached
+    # Same seed -> same params after retraining; and the file was rewritten and now hits.
+    np.testing.assert_allclose(np.asarray(m1.layers[0][0]), np.asarray(m2.layers[0][0]))
+    _, r3 = train_sdf(p, n, tiny, cache_dir=tmp_path)
+    assert r3.cached
+    # A valid zip with wrong shapes is also rejected (and retrained).
+    w = {f"W{i}": np.zeros((2, 2), np.float32) for i in range(3)}
+    np.savez(f, format=np.array(1), n_layers=np.array(3), skip=np.array(1), beta=np.array(100.0),
+             meta_json=np.array("{}"), **w, **{f"b{i}": np.zeros(2, np.float32) for i in range(3)})
+    with pytest.raises(TsvecInputError, match="inconsistent"):
+        load_sdf(f)
+    _, r4 = train_sdf(p, n, tiny, cache_dir=tmp_path)
+    assert not r4.cached
+
+
+def test_save_load_roundtrip(sphere_fit, tmp_path):
+    _, _, _, model, _ = sphere_fit
+    path = tmp_path / "m.npz"
+    save_sdf(path, model)
+    m2 = load_sdf(path)
+    assert isinstance(m2, SdfModel)
+    q = jnp.asarray(np.random.default_rng(0).uniform(size=(50, 3)), jnp.float32)
+    f = jax.vmap(sdf_value, in_axes=(None, 0))
+    np.testing.assert_array_equal(np.asarray(f(model, q)), np.asarray(f(m2, q)))
+    with pytest.raises(TsvecInputError, match="m2.npz"):
+        load_sdf(tmp_path / "m2.npz")
+
+
+def test_bad_input_raises(tmp_path):
+    p, n = _sphere(100, 0)
+    with pytest.raises(TsvecInputError, match="points"):
+        train_sdf(p[:, :2], n, cache_dir=tmp_path)
+    with pytest.raises(TsvecInputError, match="normals"):
+        train_sdf(p, n[:50], cache_dir=tmp_path)
+    with pytest.raises(TsvecInputError, match="steps"):
+        train_sdf(p, n, SdfConfig(steps=0), cache_dir=tmp_path)
+    q = p.copy()
+    q[3, 1] = np.nan
+    with pytest.raises(TsvecInputError, match="NaN"):
+        train_sdf(q, n, cache_dir=tmp_path)
+
+
+def test_bunny_mesh_fit(bunny_obj, tmp_path):
+    """Mesh-sampled training on the closed bunny; the report is on separate surface samples."""
+    hp, fi = trimesh.sample.sample_surface(bunny_obj, 5000, seed=123)
+    hn = bunny_obj.face_normals[fi]
+    model, rep = train_sdf(hp, hn, BUNNY_CFG, cache_dir=tmp_path, mesh=bunny_obj)
+    assert rep.source == "mesh" and not rep.cached
+    assert rep.mean_abs_surface < 0.005, rep
+    assert rep.mean_normal_angle_deg < 12.0, rep
+    # Sign: points well inside the bunny are negative, points in the empty box corners positive.
+    rng = np.random.default_rng(5)
+    q = rng.uniform(0.0, 1.0, (3000, 3))
+    sd = trimesh.proximity.signed_distance(bunny_obj, q[:600])  # trimesh: positive inside
+    far = np.abs(sd) > 0.03
+    f = np.asarray(jax.vmap(sdf_value, in_axes=(None, 0))(model, jnp.asarray(q[:600], jnp.float32)))
+    agree = np.mean(np.sign(f[far]) == -np.sign(sd[far]))
+    assert agree > 0.98, agree
+
+
+def test_points_only_fit(bunny_obj, tmp_path):
+    """Benchmark-PLY style input: only points + normals, no mesh."""
+    p, fi = trimesh.sample.sample_surface(bunny_obj, 15000, seed=7)
+    n = bunny_obj.face_normals[fi]
+    model, rep = train_sdf(p, n, BUNNY_CFG, cache_dir=tmp_path)
+    assert rep.source == "points"
+    assert rep.mean_abs_surface < 0.006, rep
+    assert rep.mean_normal_angle_deg < 14.0, rep
