@@ -217,10 +217,10 @@ def load_panda(
             process=False,
         )
         _add_object(spec, mesh_m)
-    if table_z is not None:
-        _add_table(spec, float(table_z))
         hull_vol = mesh_m.convex_hull.volume
         convex = bool(mesh_m.is_watertight and abs(mesh_m.volume) >= 0.995 * hull_vol)
+    if table_z is not None:
+        _add_table(spec, float(table_z))
     model = spec.compile()
     data = mujoco.MjData(model)
     jids = [model.joint(n).id for n in JOINT_NAMES]
