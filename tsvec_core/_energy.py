@@ -36,7 +36,10 @@ _D_EPS = 1e-12
 
 @jdc.pytree_dataclass
 class Residuals:
-    """Residual blocks of one trajectory: smooth (T−2, 6), af (T, 2) = [align, attach], ergodic (S,)."""
+    """Residual blocks of one trajectory.
+
+    smooth (T−2, 6), af (T, 2) = [align, attach], ergodic (S,).
+    """
 
     smooth: jax.Array
     af: jax.Array

@@ -47,6 +47,7 @@ class Problem:
 
     Attributes (P cloud points, S eigenpairs):
         points: (P, 3) cloud in the object frame.
+        roi: (P,) ROI weights in [0, 1] (for the initialisation and coverage figures).
         mass: (P,) lumped area per point.
         basis: (P, S) ``M Φ``: row n is point n's contribution to the spectral coefficients,
             ``c = basisᵀ cov`` for a density ``cov`` sampled on the cloud.
@@ -56,12 +57,14 @@ class Problem:
         grid: neighbour grid (``tsvec_core._neighbors.NeighborGrid``) or None for brute force.
         weights: energy weights.
         footprint_sigma: std of the Gaussian footprint kernel, object units.
+        scale: mesh units per object unit (``p_mesh = offset + scale · p_object``).
         steps: horizon T (static).
         knn_k: neighbours per waypoint K (static).
         sdf_fn: ``(sdf_params, p (3,)) -> f`` (static).
     """
 
     points: jax.Array
+    roi: jax.Array
     mass: jax.Array
     basis: jax.Array
     target: jax.Array
@@ -70,6 +73,7 @@ class Problem:
     grid: Any
     weights: Weights
     footprint_sigma: jax.Array
+    scale: jax.Array
     steps: jdc.Static[int]
     knn_k: jdc.Static[int]
     sdf_fn: jdc.Static[Callable[[Any, jax.Array], jax.Array]]
@@ -91,6 +95,7 @@ class Problem:
 
 def problem_from_arrays(
     points: np.ndarray,
+    roi: np.ndarray,
     mass: np.ndarray,
     evecs: np.ndarray,
     target: np.ndarray,
@@ -103,6 +108,7 @@ def problem_from_arrays(
     weights: Weights | None = None,
     footprint_sigma: float | None = None,
     grid: Any = None,
+    scale: float = 1.0,
 ) -> Problem:
     """Assemble a :class:`Problem` from numpy arrays (object frame).
 
@@ -123,6 +129,7 @@ def problem_from_arrays(
     f32 = jnp.float32
     return Problem(
         points=jnp.asarray(points, f32),
+        roi=jnp.asarray(roi, f32),
         mass=jnp.asarray(mass, f32),
         basis=jnp.asarray(np.asarray(evecs) * np.asarray(mass)[:, None], f32),
         target=jnp.asarray(target, f32),
@@ -131,6 +138,7 @@ def problem_from_arrays(
         grid=grid,
         weights=jax.tree.map(lambda x: jnp.asarray(x, f32), weights),
         footprint_sigma=jnp.asarray(footprint_sigma, f32),
+        scale=jnp.asarray(scale, f32),
         steps=int(steps),
         knn_k=int(knn_k),
         sdf_fn=sdf_fn,
@@ -162,6 +170,7 @@ def make_problem(
         raise TsvecInputError("the region of interest is empty: paint or load an ROI first")
     return problem_from_arrays(
         scene.points,
+        scene.roi,
         scene.mass,
         scene.evecs,
         scene.target,
@@ -173,6 +182,7 @@ def make_problem(
         weights=weights,
         footprint_sigma=footprint_sigma,
         grid=scene.grid,
+        scale=float(scene.scale),
     )
 
 

@@ -64,6 +64,7 @@ def sphere_problem(
     freq[0] = 0.0
     problem = problem_from_arrays(
         pts,
+        roi,
         mass,
         evecs,
         target,

@@ -29,3 +29,30 @@ def batched_linearize(problem: Problem, Xs: jax.Array) -> _energy.Linearization:
 
 def finite_or(x: jax.Array, fallback: jax.Array) -> jax.Array:
     return jnp.where(jnp.isfinite(x), x, fallback)
+
+
+# Iterations per jitted chunk are a *dynamic* trip count (no recompilation when the plan loop
+# adapts the chunk length to keep progress reports ~0.3 s apart); the per-iteration V history of
+# a chunk goes into a fixed buffer of this length.
+MAX_CHUNK = 64
+
+
+def run_chunk(step_fn, state, n_steps, values_fn, done_fn):
+    """Apply ``step_fn`` up to ``n_steps`` (≤ MAX_CHUNK, traced) times, stopping once ``done_fn``.
+
+    Returns (state, history (MAX_CHUNK, N) with NaN past the last step, steps taken).
+    """
+    N = values_fn(state).shape[0]
+    hist = jnp.full((MAX_CHUNK, N), jnp.nan, values_fn(state).dtype)
+
+    def cond(c):
+        i, s, _ = c
+        return (i < n_steps) & ~done_fn(s)
+
+    def body(c):
+        i, s, h = c
+        s = step_fn(s)
+        return i + 1, s, h.at[i].set(values_fn(s))
+
+    i, state, hist = jax.lax.while_loop(cond, body, (jnp.int32(0), state, hist))
+    return state, hist, i

@@ -21,7 +21,7 @@ import jax_dataclasses as jdc
 
 from .. import _energy, _lie, _linalg
 from .._problem import Problem
-from ._common import MAP_BATCH, batched_energy
+from ._common import MAP_BATCH, batched_energy, run_chunk
 
 
 @jdc.pytree_dataclass
@@ -98,16 +98,18 @@ def _gn_step_one(problem: Problem, params: GNParams, X, V, mu, done, iters):
     )
 
 
-def gn_chunk(problem: Problem, state: GNState, params: GNParams, n_steps: int):
-    """``n_steps`` GN iterations for every trajectory; returns the state and V history (n, N)."""
+def gn_chunk(problem: Problem, state: GNState, params: GNParams, n_steps: jax.Array):
+    """Up to ``n_steps`` GN iterations for every trajectory (stops early once all have stopped).
 
-    def step(s: GNState, _):
+    Returns (state, V history (MAX_CHUNK, N), steps taken).
+    """
+
+    def step(s: GNState) -> GNState:
         out = jax.lax.map(
             lambda a: _gn_step_one(problem, params, *a),
             (s.X, s.V, s.mu, s.done, s.iters),
             batch_size=MAP_BATCH,
         )
-        s = GNState(*out)
-        return s, s.V
+        return GNState(*out)
 
-    return jax.lax.scan(step, state, None, length=n_steps)
+    return run_chunk(step, state, n_steps, lambda s: s.V, lambda s: jnp.all(s.done))

@@ -38,7 +38,7 @@ import jax_dataclasses as jdc
 
 from .. import _energy, _lie, _linalg
 from .._problem import Problem
-from ._common import MAP_BATCH, batched_energy, batched_linearize
+from ._common import MAP_BATCH, batched_energy, batched_linearize, run_chunk
 
 
 @jdc.pytree_dataclass
@@ -137,11 +137,12 @@ def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> Stei
     return SteinState(X=X_new, V=batched_energy(problem, X_new))
 
 
-def stein_chunk(problem: Problem, state: SteinState, params: SteinParams, n_steps: int):
-    """``n_steps`` Stein iterations; returns the state and the V history (n_steps, N)."""
-
-    def step(s, _):
-        s = stein_step(problem, s, params)
-        return s, s.V
-
-    return jax.lax.scan(step, state, None, length=n_steps)
+def stein_chunk(problem: Problem, state: SteinState, params: SteinParams, n_steps: jax.Array):
+    """Up to ``n_steps`` Stein iterations; returns (state, V history (MAX_CHUNK, N), steps)."""
+    return run_chunk(
+        lambda s: stein_step(problem, s, params),
+        state,
+        n_steps,
+        lambda s: s.V,
+        lambda s: ~jnp.all(jnp.isfinite(s.V)),
+    )

@@ -1,0 +1,1 @@
+"""The six optimisers; use them through :func:`tsvec_core.plan`."""

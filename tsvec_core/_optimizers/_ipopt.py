@@ -1,0 +1,142 @@
+"""IPOPT baseline through cyipopt, on Lie-algebra coordinates.
+
+Decision variables are ``ξ ∈ R^{6T}``, one twist per waypoint, with poses ``x_t = exp(ξ_t)``
+(canonical coordinates of the first kind, as the paper's "SE(3) trajectories parameterized in Lie
+algebra space and mapped back to the manifold via the exponential map"). The objective is V, its
+gradient comes from JAX autodiff. The Hessian is IPOPT's limited-memory quasi-Newton
+approximation by default (``hessian="limited-memory"``); ``hessian="exact"`` gives IPOPT the
+dense autodiff Hessian (lower triangle of a 6T×6T matrix: the paper's setting, very slow).
+The run is capped by ``max_iter`` and ``max_cpu_time``; the intermediate callback reports
+progress and can stop the solver (cancel).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+
+from .. import _energy
+from .._errors import TsvecInputError
+from .._problem import Problem
+
+
+def ipopt_available() -> bool:
+    try:
+        import cyipopt  # noqa: F401
+    except Exception:
+        return False
+    return True
+
+
+def run_ipopt(
+    problem: Problem,
+    X0: np.ndarray,
+    *,
+    max_iter: int = 1000,
+    time_limit: float = 600.0,
+    tol: float = 1e-4,
+    hessian: str = "limited-memory",
+    on_iterate: Callable[[int, np.ndarray, float], bool] | None = None,
+) -> tuple[np.ndarray, list[float], list[float], int]:
+    """Minimise V from X0 (T, 7). Returns (X (T, 7), V history, time history, iterations).
+
+    ``on_iterate(iteration, X (T, 7), V) -> bool``: called every IPOPT iteration; False stops.
+    """
+    try:
+        import cyipopt
+    except Exception as exc:  # pragma: no cover - depends on the installation
+        raise TsvecInputError(
+            "method 'ipopt' needs cyipopt: apt-get install coinor-libipopt-dev liblapack-dev "
+            "libblas-dev pkg-config && pip install 'tsvec[ipopt]'"
+        ) from exc
+    if hessian not in ("limited-memory", "exact"):
+        raise TsvecInputError(f"ipopt hessian={hessian!r} must be 'limited-memory' or 'exact'")
+    T = problem.steps
+
+    def to_poses(z):
+        return jaxlie.SE3.exp(z.reshape(T, 6)).wxyz_xyz
+
+    def fun(z):
+        return _energy.energy(problem, to_poses(z))
+
+    f_jit = jax.jit(fun)
+    g_jit = jax.jit(jax.grad(fun))
+    h_jit = jax.jit(jax.hessian(fun)) if hessian == "exact" else None
+    poses_jit = jax.jit(to_poses)
+    z0 = np.asarray(jaxlie.SE3(jnp.asarray(X0)).log(), np.float64).reshape(-1)
+    n = z0.size
+    rows, cols = np.tril_indices(n)
+    history_v: list[float] = []
+    history_t: list[float] = []
+    t0 = time.perf_counter()
+    best = {"z": z0.copy(), "V": float(f_jit(jnp.asarray(z0, jnp.float32)))}
+
+    # IPOPT < 3.14 (Debian's 3.11) cannot report the current iterate from the intermediate
+    # callback; the accepted iterate is the most recent point whose objective was evaluated with
+    # the reported value, so remember the last few evaluations.
+    recent: deque[tuple[float, np.ndarray]] = deque(maxlen=16)
+
+    def current_iterate(obj_value: float) -> np.ndarray | None:
+        if not recent:
+            return None
+        return min(recent, key=lambda e: abs(e[0] - obj_value))[1]
+
+    class _Nlp:
+        def objective(self, z):
+            v = float(f_jit(jnp.asarray(z, jnp.float32)))
+            recent.append((v, np.array(z, copy=True)))
+            return v
+
+        def gradient(self, z):
+            return np.asarray(g_jit(jnp.asarray(z, jnp.float32)), np.float64)
+
+        def constraints(self, z):
+            return np.zeros(0)
+
+        def jacobian(self, z):
+            return np.zeros(0)
+
+        def hessianstructure(self):
+            return rows, cols
+
+        def hessian(self, z, lagrange, obj_factor):
+            H = np.asarray(h_jit(jnp.asarray(z, jnp.float32)), np.float64)
+            return obj_factor * H[rows, cols]
+
+        def intermediate(self, alg_mod, iter_count, obj_value, *args):
+            history_v.append(float(obj_value))
+            history_t.append(time.perf_counter() - t0)
+            z = current_iterate(float(obj_value))
+            if z is not None and np.isfinite(obj_value) and obj_value <= best["V"]:
+                best["z"], best["V"] = np.array(z, copy=True), float(obj_value)
+            if on_iterate is not None and z is not None:
+                keep = on_iterate(
+                    int(iter_count),
+                    np.asarray(poses_jit(jnp.asarray(z, jnp.float32))),
+                    float(obj_value),
+                )
+                if keep is False:
+                    return False
+            return True
+
+    nlp = cyipopt.Problem(n=n, m=0, problem_obj=_Nlp(), lb=None, ub=None, cl=[], cu=[])
+    nlp.add_option("max_iter", int(max_iter))
+    nlp.add_option("max_cpu_time", float(time_limit))
+    nlp.add_option("tol", float(tol))
+    nlp.add_option("print_level", 0)
+    nlp.add_option("sb", "yes")
+    if hessian == "limited-memory":
+        nlp.add_option("hessian_approximation", "limited-memory")
+    z, info = nlp.solve(z0)
+    if not np.all(np.isfinite(z)) or not np.isfinite(info.get("obj_val", np.nan)):
+        z = best["z"]
+    elif float(info["obj_val"]) > best["V"]:
+        z = best["z"]
+    X = np.asarray(poses_jit(jnp.asarray(z, jnp.float32)))
+    return X, history_v, history_t, len(history_v)
