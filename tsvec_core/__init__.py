@@ -1,7 +1,32 @@
 """tsvec_core: ergodic surface-coverage trajectory optimisation on SE(3).
 
-Pure library (numpy, jax, jaxlie, scipy, trimesh, robust-laplacian, optax). Public API is
-re-exported here; the private ``_module.py`` files hold one concept each.
+Pure library (numpy, jax, jaxlie, scipy, trimesh, robust-laplacian, optax): scene preparation,
+the SE(3) trajectory energy and its structured Jacobian, six optimisers behind one
+:func:`plan`, metrics and trajectory files. The private ``_module.py`` files hold one concept
+each; this module re-exports the public API.
 """
 
+from ._energy import Linearization as Linearization
+from ._energy import Residuals as Residuals
+from ._energy import energy as energy
+from ._energy import energy_terms as energy_terms
+from ._energy import gradient as gradient
+from ._energy import linearize as linearize
 from ._errors import TsvecInputError as TsvecInputError
+from ._metrics import trajectory_metrics as trajectory_metrics
+from ._plan import METHODS as METHODS
+from ._plan import PlanConfig as PlanConfig
+from ._plan import PlanResult as PlanResult
+from ._plan import Snapshot as Snapshot
+from ._plan import plan as plan
+from ._problem import Problem as Problem
+from ._problem import Weights as Weights
+from ._problem import farthest_roi_pair as farthest_roi_pair
+from ._problem import initial_trajectories as initial_trajectories
+from ._problem import make_problem as make_problem
+from ._problem import problem_from_arrays as problem_from_arrays
+from ._trajectory_io import TrajectoryFile as TrajectoryFile
+from ._trajectory_io import load_trajectory as load_trajectory
+from ._trajectory_io import make_trajectory as make_trajectory
+from ._trajectory_io import save_trajectory as save_trajectory
+from ._trajectory_io import trajectory_bytes as trajectory_bytes
