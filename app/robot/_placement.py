@@ -26,7 +26,7 @@ from tsvec_core._errors import TsvecInputError
 
 from ._model import _mat_to_quat, _quat_to_mat
 
-UNIT_SCALE = {"m": 1.0, "mm": 1e-3}
+UNIT_SCALE = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 # Rotation taking the mesh's "up" axis to base +z (π/2 about base x for +y: y → z, z → −y).
 _UP_AXES = {
     "+z": np.eye(3),
@@ -52,7 +52,7 @@ def unit_scale(units: str, *, size_m: float | None = None, extent: float | None 
     if units in UNIT_SCALE:
         return UNIT_SCALE[units]
     if units != "unitless":
-        raise TsvecInputError(f"units: expected 'm', 'mm' or 'unitless', got {units!r}")
+        raise TsvecInputError(f"units: expected 'm', 'cm', 'mm' or 'unitless', got {units!r}")
     if size_m is None:
         raise TsvecInputError("units 'unitless': give the object's physical size (--size-m S)")
     if not (np.isfinite(size_m) and 0 < size_m <= 2.0):
