@@ -6,6 +6,7 @@ what that config reaches with margin (see docs/sdf.md for the default config's n
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import cKDTree
 
 from tsvec_core._errors import TsvecInputError
 from tsvec_core._sdf import (
@@ -36,8 +38,10 @@ MESH_DIR = Path(
 
 # Small sphere config: 600 steps of a 64-wide net (a few seconds on 2 cores).
 SPHERE_CFG = SdfConfig(width=64, depth=4, steps=600, batch=512, seed=0)
-# Bunny config: the default width/batch with fewer steps.
-BUNNY_CFG = SdfConfig(width=64, depth=4, steps=1000, batch=1024, seed=0)
+# Bunny config: the default network and batch with 600 instead of 1000 steps.
+BUNNY_CFG = SdfConfig(steps=600)
+# Tiny config for the cache tests (they check bookkeeping, not quality).
+TINY = SdfConfig(width=16, depth=2, steps=5, batch=64)
 
 
 def _sphere(n: int, seed: int, c=0.5, r=0.3) -> tuple[np.ndarray, np.ndarray]:
@@ -69,7 +73,7 @@ def bunny_obj() -> trimesh.Trimesh:
 
 def test_geometric_init_is_sphere_of_radius_half():
     model = _init_model(0, 128, 4)
-    f = jax.vmap(sdf_value, in_axes=(None, 0))
+    f = jax.jit(jax.vmap(sdf_value, in_axes=(None, 0)))
     c = jnp.full((3,), 0.5)
     # IGR's init is only approximately a sphere: centre ≈ -0.5 and a zero crossing near r=0.5.
     assert float(sdf_value(model, c)) < -0.3
@@ -84,9 +88,10 @@ def test_sphere_fit(sphere_fit):
     # Report is on held-out training points; check on fresh analytic points too.
     p2, n2 = _sphere(2000, seed=99)
     mean_abs, ang = sdf_fit_report(model, p2, n2)
-    assert mean_abs < 2e-3, mean_abs
-    assert ang < 2.0, ang
-    assert rep.mean_abs_surface < 2e-3 and rep.mean_normal_angle_deg < 2.0, rep
+    # Reached: ~6e-5 and ~0.2°.
+    assert mean_abs < 5e-4, mean_abs
+    assert ang < 1.0, ang
+    assert rep.mean_abs_surface < 5e-4 and rep.mean_normal_angle_deg < 1.0, rep
     assert float(sdf_value(model, jnp.full((3,), 0.5))) < -0.2  # true value -0.3
     assert float(sdf_value(model, jnp.zeros(3))) > 0.3  # true value √0.75 - 0.3 = 0.566
     # Off the surface it is close to a distance (eikonal term): check at r = 0.4 and 0.2.
@@ -130,9 +135,9 @@ def test_cache_hit_returns_same_params(sphere_fit):
 
 def test_cache_key_depends_on_config_and_data(sphere_fit, tmp_path):
     p, n, _, _, _ = sphere_fit
-    tiny = SdfConfig(width=16, depth=2, steps=5, batch=64)
+    tiny = TINY
     _, r1 = train_sdf(p, n, tiny, cache_dir=tmp_path)
-    _, r2 = train_sdf(p, n, SdfConfig(width=16, depth=2, steps=6, batch=64), cache_dir=tmp_path)
+    _, r2 = train_sdf(p, n, dataclasses.replace(tiny, seed=1), cache_dir=tmp_path)
     q = p.copy()
     q[0, 0] += 1e-4
     _, r3 = train_sdf(q, n, tiny, cache_dir=tmp_path)
@@ -143,7 +148,7 @@ def test_cache_key_depends_on_config_and_data(sphere_fit, tmp_path):
 
 def test_corrupt_cache_retrains(sphere_fit, tmp_path):
     p, n, _, _, _ = sphere_fit
-    tiny = SdfConfig(width=16, depth=2, steps=5, batch=64)
+    tiny = TINY
     m1, r1 = train_sdf(p, n, tiny, cache_dir=tmp_path)
     (f,) = tmp_path.glob("sdf-*.npz")
     f.write_bytes(b"not a zip file")
@@ -155,8 +160,16 @@ def test_corrupt_cache_retrains(sphere_fit, tmp_path):
     assert r3.cached
     # A valid zip with wrong shapes is also rejected (and retrained).
     w = {f"W{i}": np.zeros((2, 2), np.float32) for i in range(3)}
-    np.savez(f, format=np.array(1), n_layers=np.array(3), skip=np.array(1), beta=np.array(100.0),
-             meta_json=np.array("{}"), **w, **{f"b{i}": np.zeros(2, np.float32) for i in range(3)})
+    np.savez(
+        f,
+        format=np.array(1),
+        n_layers=np.array(3),
+        skip=np.array(1),
+        beta=np.array(100.0),
+        meta_json=np.array("{}"),
+        **w,
+        **{f"b{i}": np.zeros(2, np.float32) for i in range(3)},
+    )
     with pytest.raises(TsvecInputError, match="inconsistent"):
         load_sdf(f)
     _, r4 = train_sdf(p, n, tiny, cache_dir=tmp_path)
@@ -196,16 +209,20 @@ def test_bunny_mesh_fit(bunny_obj, tmp_path):
     hn = bunny_obj.face_normals[fi]
     model, rep = train_sdf(hp, hn, BUNNY_CFG, cache_dir=tmp_path, mesh=bunny_obj)
     assert rep.source == "mesh" and not rep.cached
-    assert rep.mean_abs_surface < 0.005, rep
-    assert rep.mean_normal_angle_deg < 12.0, rep
+    # Reached with 600 steps: 0.0017 and 8.1° (the 1000-step default: 0.0012, 7.4°).
+    assert rep.mean_abs_surface < 0.004, rep
+    assert rep.mean_normal_angle_deg < 10.0, rep
     # Sign: points well inside the bunny are negative, points in the empty box corners positive.
     rng = np.random.default_rng(5)
     q = rng.uniform(0.0, 1.0, (3000, 3))
-    sd = trimesh.proximity.signed_distance(bunny_obj, q[:600])  # trimesh: positive inside
-    far = np.abs(sd) > 0.03
-    f = np.asarray(jax.vmap(sdf_value, in_axes=(None, 0))(model, jnp.asarray(q[:600], jnp.float32)))
-    agree = np.mean(np.sign(f[far]) == -np.sign(sd[far]))
-    assert agree > 0.98, agree
+    # "Far" = nearest of 200k surface samples (spacing ~3e-3) is over 0.03 away.
+    dense, _ = trimesh.sample.sample_surface(bunny_obj, 200_000, seed=3)
+    far = cKDTree(dense).query(q)[0] > 0.03
+    inside = bunny_obj.contains(q[far])
+    f = np.asarray(jax.jit(jax.vmap(sdf_value, in_axes=(None, 0)))(model, jnp.asarray(q[far])))
+    agree = np.mean((f < 0) == inside)
+    assert far.sum() > 1000 and inside.sum() > 100
+    assert agree > 0.99, agree
 
 
 def test_points_only_fit(bunny_obj, tmp_path):
@@ -214,5 +231,6 @@ def test_points_only_fit(bunny_obj, tmp_path):
     n = bunny_obj.face_normals[fi]
     model, rep = train_sdf(p, n, BUNNY_CFG, cache_dir=tmp_path)
     assert rep.source == "points"
-    assert rep.mean_abs_surface < 0.006, rep
-    assert rep.mean_normal_angle_deg < 14.0, rep
+    # Reached: 0.0020 and 8.3° (held-out 10% of the given points).
+    assert rep.mean_abs_surface < 0.004, rep
+    assert rep.mean_normal_angle_deg < 10.5, rep

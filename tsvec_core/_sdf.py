@@ -17,7 +17,8 @@ sphere of radius 0.5 around the box centre, so training starts from a valid SDF.
 
 Loss on a batch of surface points ``x_i`` with normals ``n_i`` and off-surface points ``y_j``::
 
-    L = mean |f(x_i)| + τ mean ‖∇f(x_i) - n_i‖ + λ mean (‖∇f(y_j)‖ - 1)^2 [+ μ mean softplus(-s_j f(u_j)/δ)δ]
+    L = mean |f(x_i)| + τ mean ‖∇f(x_i) - n_i‖ + λ mean (‖∇f(y_j)‖ - 1)^2
+        [+ μ mean δ softplus(-s_j f(u_j) / δ)]
 
 where ``y`` are surface points perturbed by N(0, σ²) plus uniform samples in the (slightly
 enlarged) box. When a watertight mesh is given, the optional last term pushes ``f`` to have the
@@ -27,6 +28,7 @@ sign ``s_j`` (+1 outside, -1 inside, from ray-cast containment) at uniform point
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -83,9 +85,9 @@ class SdfConfig:
 
     width: int = 128
     depth: int = 4
-    steps: int = 3000
-    batch: int = 2048
-    lr: float = 1e-3
+    steps: int = 1000
+    batch: int = 512
+    lr: float = 5e-3
     lr_final_ratio: float = 0.01
     normal_weight: float = 1.0
     eikonal_weight: float = 0.1
@@ -179,6 +181,9 @@ def sdf_value_and_grad(model: SdfModel, p: jax.Array) -> tuple[jax.Array, jax.Ar
 def _values_and_grads(model: SdfModel, p: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Batched ``(f, ∇f)`` for ``p`` (N, 3): ``(N,)``, ``(N, 3)``."""
     return jax.vmap(sdf_value_and_grad, in_axes=(None, 0))(model, p)
+
+
+_values_and_grads_jit = jax.jit(_values_and_grads)
 
 
 def _init_model(seed: int, width: int, depth: int, beta: float = 100.0) -> SdfModel:
@@ -279,6 +284,18 @@ def _make_train_chunk(config: SdfConfig, opt: optax.GradientTransformation, use_
     return run_chunk
 
 
+@functools.lru_cache(maxsize=8)
+def _compiled_trainer(config: SdfConfig, use_sign: bool):
+    """Optimiser + jitted chunk, shared by calls with the same config (seed excluded: it only
+    enters through the init and the PRNG key argument), so retraining another scene with the
+    same settings skips the ~2 s compile when the data shapes match."""
+    sched = optax.cosine_decay_schedule(
+        config.lr, decay_steps=config.steps, alpha=config.lr_final_ratio
+    )
+    opt = optax.adam(sched)
+    return opt, _make_train_chunk(config, opt, use_sign)
+
+
 def _sample_mesh(mesh: Any, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Area-uniform surface samples with their (outward) face normals, (n, 3) each."""
     import trimesh
@@ -329,7 +346,7 @@ def sdf_fit_report(model: SdfModel, points: Any, normals: Any) -> tuple[float, f
     p = jnp.asarray(np.asarray(points, np.float32))
     n = np.asarray(normals, np.float64)
     n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    f, g = jax.jit(_values_and_grads)(model, p)
+    f, g = _values_and_grads_jit(model, p)
     f, g = np.asarray(f, np.float64), np.asarray(g, np.float64)
     g = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
     cos = np.clip(np.sum(g * n, axis=1), -1.0, 1.0)
@@ -461,12 +478,8 @@ def _train(
     use_sign: bool,
 ) -> SdfModel:
     model = _init_model(config.seed, config.width, config.depth)
-    sched = optax.cosine_decay_schedule(
-        config.lr, decay_steps=config.steps, alpha=config.lr_final_ratio
-    )
-    opt = optax.adam(sched)
+    opt, run_chunk = _compiled_trainer(dataclasses.replace(config, seed=0), use_sign)
     opt_state = jax.jit(opt.init)(model)
-    run_chunk = _make_train_chunk(config, opt, use_sign)
     data = tuple(jnp.asarray(a) for a in (tr_p, tr_n, sgn_pts, sgn))
     base_key = jax.random.PRNGKey(config.seed)
     for s in range(0, config.steps, config.chunk):
