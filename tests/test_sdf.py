@@ -234,3 +234,17 @@ def test_points_only_fit(bunny_obj, tmp_path):
     # Reached: 0.0020 and 8.3° (held-out 10% of the given points).
     assert rep.mean_abs_surface < 0.004, rep
     assert rep.mean_normal_angle_deg < 10.5, rep
+
+
+def test_mesh_with_sign_term(tmp_path):
+    """The optional inside/outside term (watertight mesh) trains and keeps the fit."""
+    m = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
+    m.apply_translation([0.5, 0.5, 0.5])
+    p, n = _sphere(1000, seed=4)
+    cfg = dataclasses.replace(SPHERE_CFG, steps=300, sign_weight=1.0, n_train_points=5000)
+    model, rep = train_sdf(p, n, cfg, cache_dir=tmp_path, mesh=m)
+    assert rep.source == "mesh"
+    # Held-out points are on the analytic sphere, the mesh is a polyhedron up to ~1e-3 inside it.
+    # Reached: 2.8e-4 and 0.37°.
+    assert rep.mean_abs_surface < 1.5e-3 and rep.mean_normal_angle_deg < 1.5, rep
+    assert float(sdf_value(model, jnp.full((3,), 0.5))) < -0.2
