@@ -125,10 +125,9 @@ def serve_main(argv: list[str] | None = None) -> int:
 
     import dataclasses
 
+    from app.studio.server import Studio, StudioOptions
     from tsvec_core._scene import SceneConfig
     from tsvec_core._sdf import SdfConfig
-
-    from app.studio.server import Studio, StudioOptions
 
     scene_cfg = SceneConfig()
     if args.points:

@@ -23,12 +23,11 @@ from typing import Literal
 from tsvec_core._errors import TsvecInputError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-STATIC_MESH_DIR = REPO_ROOT / "static_meshes"
+# ``$TSVEC_STATIC_MESHES`` points the studio at another folder of meshes with an index.json.
+STATIC_MESH_DIR = Path(os.environ.get("TSVEC_STATIC_MESHES") or REPO_ROOT / "static_meshes")
 MESH_EXTENSIONS = (".obj", ".ply", ".stl", ".off", ".glb")
 DEFAULT_UPLOAD_CAP_MB = 50.0
-UNITS = ("m", "cm", "mm", "unitless")
-# Paper benchmark scenes, in the order of the paper's Table I.
-BENCHMARK_NAMES = ("mustardbottle", "pig", "spot", "bunny", "hand", "torus", "cylinder")
+UNITS = ("m", "mm", "unitless")  # what tsvec_core's Scene accepts
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,30 +135,25 @@ def benchmark_dir(data_dir: Path | None = None) -> Path | None:
 
 
 def benchmark_sources(data_dir: Path | None = None) -> list[SceneSource]:
-    """The paper's scenes present in the benchmark folder (a ``<name>_colored.ply`` each)."""
+    """The paper's scenes whose colored PLY is present in the benchmark folder."""
     root = benchmark_dir(data_dir)
     if root is None:
         return []
-    names = list(BENCHMARK_NAMES)
     try:
         from tsvec_core._scene import BENCHMARK_SCENES
-
-        names = [n for n in BENCHMARK_SCENES if n in names] + [
-            n for n in BENCHMARK_SCENES if n not in names
-        ]
-    except Exception:
-        pass
+    except ImportError:
+        return []
     out = []
-    for n in names:
-        if (root / n / f"{n}_colored.ply").is_file():
+    for n, (ply_rel, _mesh_file, units) in BENCHMARK_SCENES.items():
+        if (root / ply_rel).is_file():
             out.append(
                 SceneSource(
                     key=f"benchmark:{n}",
                     label=f"benchmark: {n}",
                     kind="benchmark",
                     name=n,
-                    path=root / n / f"{n}_colored.ply",
-                    units="m" if n in ("bunny", "mustardbottle", "cylinder") else "unitless",
+                    path=root / ply_rel,
+                    units=_norm_units(units),
                     description="paper benchmark scene with its ROI (tsvec authors' dataset)",
                 )
             )

@@ -38,6 +38,7 @@ class PreparedScene:
     generation: int
     source: SceneSource
     scene: Any  # tsvec_core.Scene (object frame)
+    roi_from_file: bool = False  # True: start painting from scene.roi; False: from nothing
     sdf: Any = None  # tsvec_core SdfModel
     sdf_report: Any = None
     scene_seconds: float = 0.0
@@ -135,20 +136,25 @@ def load_scene(
 
     t0 = time.monotonic()
     if source.kind == "benchmark":
-        ctx.progress(f"Preparing benchmark scene '{source.name}' (sampling, eigenbasis)…")
-        scene = load_benchmark_scene(source.name, config=scene_config, cache_dir=cache_dir)
+        ctx.progress(f"Preparing benchmark scene '{source.name}' (eigenbasis, neighbour grid)…")
+        data_dir = source.path.parents[1] if source.path is not None else None
+        scene = load_benchmark_scene(
+            source.name, data_dir=data_dir, config=scene_config, cache_dir=cache_dir
+        )
+        roi_from_file = True
     else:
         assert source.path is not None
         ctx.progress(f"Reading {source.path.name}…")
-        obj = load_any(source.path)
+        mesh, _cloud = load_any(source.path)
         ctx.check_cancelled()
         ctx.progress(
             f"Sampling {scene_config.n_points} points and computing {scene_config.n_eig} "
             "Laplacian eigenfunctions…"
         )
-        if hasattr(obj, "faces"):  # a triangle mesh
+        roi_from_file = mesh is None
+        if mesh is not None:
             scene = scene_from_mesh(
-                obj, name=source.name, units=source.units, config=scene_config, cache_dir=cache_dir
+                mesh, name=source.name, units=source.units, config=scene_config, cache_dir=cache_dir
             )
         else:  # a colored point cloud (benchmark format)
             scene = scene_from_colored_ply(
@@ -158,6 +164,7 @@ def load_scene(
         generation=generation,
         source=source,
         scene=scene,
+        roi_from_file=roi_from_file,
         scene_seconds=time.monotonic() - t0,
     )
 

@@ -60,6 +60,7 @@ from .worker import JobEvent, Worker, describe_exception
 
 log = logging.getLogger("tsvec.studio")
 
+_TERMINAL = ("done", "cancelled", "error")
 UP_AXES = ("+y", "+z", "+x", "-y", "-z", "-x")
 TRAJECTORY_FORMATS = ("json", "csv", "npz")
 
@@ -74,7 +75,8 @@ class StudioOptions:
         host, port: where to listen (port 0 picks a free port).
         scene_config, sdf_config: core preparation settings (None: the core's defaults).
         upload_cap_mb: largest accepted upload.
-        initial_scene: scene key to open on (default: the built-in pot, else the first entry).
+        initial_scene: scene key or name to open on (None: the built-in pot, else the first
+            entry; "" opens on no scene).
         warmup: compile the planner in the background once the first scene is ready.
         plan_defaults: overrides for the Plan tab's initial values (``n_particles``, ``iters``,
             ``steps``, ``chunk`` …), e.g. small values for tests.
@@ -127,6 +129,7 @@ class Studio:
         self._job_status: dict[str, JobEvent] = {}
         self._warm_key: tuple | None = None
         self._warm_seconds: float | None = None
+        self.shown_generation = 0  # generation of the scene whose geometry is on screen
         self._closed = threading.Event()
         self._scene_ready = threading.Event()
         self.sources: list[SceneSource] = []
@@ -146,8 +149,10 @@ class Studio:
         first = self._initial_source()
         if first is not None:
             self.load_source(first)
-        else:
+        elif not self._all_sources():
             self._set_status("No built-in meshes found: upload a mesh in the Scene tab.")
+        else:
+            self._set_status("Choose a scene in the **Scene** tab and press **Load scene**.")
 
     # ================================================================ lifecycle / helpers ====
     @property
@@ -458,6 +463,8 @@ class Studio:
     def _initial_source(self) -> SceneSource | None:
         srcs = self._all_sources()
         want = self.options.initial_scene
+        if want == "":
+            return None
         for s in srcs:
             if want and (s.key == want or s.name == want):
                 return s
@@ -546,7 +553,10 @@ class Studio:
             self.picker = SurfacePicker(
                 np.asarray(sc.points), _opt(sc.normals), getattr(sc, "mesh", None)
             )
-            self.editor = RoiEditor(len(sc.points), np.asarray(sc.roi, dtype=np.float32))
+            # A mesh starts unpainted (the core's default ROI is "everything"); a benchmark
+            # scene or colored cloud starts from the ROI stored in its file.
+            roi0 = np.asarray(sc.roi, dtype=np.float32) if prepared.roi_from_file else None
+            self.editor = RoiEditor(len(sc.points), roi0)
             self._live = None
         units = str(getattr(sc, "units", "unitless"))
         self._units_dd.value = units if units in UNITS else "unitless"
@@ -559,6 +569,7 @@ class Studio:
         self._update_roi_md()
         for c in self.server.get_clients().values():
             self._place_camera(c)
+        self.shown_generation = prepared.generation
 
     def _place_camera(self, client) -> None:
         with self._lock:
@@ -656,6 +667,13 @@ class Studio:
             return r / (mm * float(p.scene.scale))
         return r
 
+    def _default_radius(self) -> float:
+        """A brush that covers a few dozen points: six point spacings, in [0.02, 0.15]."""
+        with self._lock:
+            picker = self.picker
+        sp = picker.spacing if picker is not None else 0.01
+        return float(np.clip(round(6.0 * sp, 3), 0.02, 0.15))
+
     def _update_radius_slider(self) -> None:
         with self._lock:
             p = self.prepared
@@ -665,12 +683,13 @@ class Studio:
             self._radius.min = max(0.1, round(size_mm * 0.002, 1))
             self._radius.max = max(1.0, round(size_mm * 0.3))
             self._radius.step = 0.5 if size_mm < 500 else 1.0
-            self._radius.value = float(np.clip(0.05 * size_mm, self._radius.min, self._radius.max))
+            r_mm = self._default_radius() * size_mm
+            self._radius.value = float(np.clip(round(r_mm, 1), self._radius.min, self._radius.max))
         else:
             if self._radius_units.value == "mm":
                 self._radius_units.value = "object units"
             self._radius.min, self._radius.max, self._radius.step = 0.005, 0.3, 0.005
-            self._radius.value = 0.05
+            self._radius.value = self._default_radius()
 
     def paint_ray(self, origin, direction, *, erase: bool = False) -> int:
         """Paint (or erase) with the brush where a ray hits; returns the number of points hit.
@@ -918,13 +937,15 @@ class Studio:
                 self._warm_key, self._warm_seconds = ev.payload
             elif ev.kind == "error":
                 self.notify("JIT warm-up", ev.message, error=True)
-        self._update_status()
+        self._update_status(finished=ev.job_id if ev.kind in _TERMINAL else None)
 
-    def _update_status(self) -> None:
+    def _update_status(self, finished: int | None = None) -> None:
         with self._lock:
             p = self.prepared
             jobs = dict(self._job_status)
         cur = self.worker.current()
+        if cur is not None and cur[0] == finished:
+            cur = None  # the event that triggered this update ended that job
         parts = []
         if p is not None:
             parts.append(f"**{p.scene.name}**")
@@ -1185,8 +1206,10 @@ class Studio:
 
     def trajectory_file(self, run: RunRecord, fmt: str) -> tuple[str, bytes]:
         """``(file name, bytes)`` of a run's trajectory in ``json`` | ``csv`` | ``npz``."""
-        from tsvec_core._trajectory_io import trajectory_bytes
+        from tsvec_core._trajectory_io import make_trajectory, trajectory_bytes
 
+        if fmt not in TRAJECTORY_FORMATS:
+            raise TsvecInputError(f"format '{fmt}' is not one of {', '.join(TRAJECTORY_FORMATS)}")
         with self._lock:
             p = self.prepared
         if p is None or p.generation != run.generation:
@@ -1194,15 +1217,8 @@ class Studio:
                 "this run belongs to another scene: reload that scene to download it"
             )
         scene = p.scene.with_roi(run.request.roi)
-        data = trajectory_bytes(
-            fmt,
-            run.result,
-            scene=scene,
-            metrics=run.metrics,
-            method=run.request.method,
-            config=run.result.config,
-            particles=np.asarray(run.particles),
-        )
+        traj = make_trajectory(run.result, scene, include_particles=fmt != "csv")
+        data = trajectory_bytes(traj, fmt)
         return f"{scene.name}_run{run.run_id}_{run.request.method}.{fmt}", data
 
     def _on_download(self, event) -> None:
