@@ -236,7 +236,7 @@ class SurfacePicker:
 
         With ``visible_only`` a point must also be seen from the camera: with a mesh, the first
         hit of the ray from the camera to the point must not lie in front of it (slack: a quarter
-        point spacing); without one, its normal must face the camera.
+        point spacing); with normals, the normal must also face the camera.
         """
         uv, depth = camera.project(self.points)
         lo = np.minimum(screen_min, screen_max)
@@ -257,10 +257,10 @@ class SurfacePicker:
             if len(ray_i):
                 first[ray_i] = np.linalg.norm(loc - origins[ray_i], axis=1)
             visible = first >= dist - 0.25 * self.spacing
-        elif self.normals is not None:
-            visible = np.einsum("ij,ij->i", self.normals[idx], dirs) < 0
         else:
             visible = np.ones(len(idx), dtype=bool)
+        if self.normals is not None:  # back-facing points are hidden even where grazing
+            visible &= np.einsum("ij,ij->i", self.normals[idx], dirs) < 0
         mask[idx[~visible]] = False
         return mask
 

@@ -487,6 +487,15 @@ class Studio:
 
     def _on_upload(self, event) -> None:
         f = self._upload_btn.value
+        self.upload_mesh(f.name, f.content)
+
+    def upload_mesh(self, filename: str, content: bytes) -> int:
+        """What the upload button does: check, store, list and load a mesh file.
+
+        Raises TsvecInputError at once for a bad name, type or size; parse errors arrive later
+        as a notification from the worker (the current scene stays). Returns the job id.
+        """
+        f = viser.UploadedFile(filename, content)
         path = store_upload(self.upload_dir, f.name, f.content, self.options.upload_cap_mb)
         name = path.name.split("-", 1)[-1].rsplit(".", 1)[0]
         src = SceneSource(
@@ -504,7 +513,7 @@ class Studio:
         self.refresh_sources()
         self._source_dd.value = src.label
         self.notify("Upload", f"{f.name}: {len(f.content) / 1e6:.2f} MB received, preparing…")
-        self.load_source(src)
+        return self.load_source(src)
 
     def _current_scene_config(self) -> Any:
         return dataclasses.replace(
@@ -562,6 +571,10 @@ class Studio:
         self._units_dd.value = units if units in UNITS else "unitless"
         self._size_num.value = float(sc.scale)
         self._update_radius_slider()
+        if self.picker is not None:  # dots about as wide as the point spacing
+            self._point_size.value = float(
+                np.clip(round(1.1 * self.picker.spacing, 3), 0.001, 0.03)
+            )
         self._source_dd.value = prepared.source.label
         self._clear_plan_nodes()
         self._draw_scene_geometry()
@@ -762,13 +775,19 @@ class Studio:
         self._roi_md.content = f"ROI: **{n}** of {P} points ({100 * n / P:.1f} %){hint}"
 
     def _on_roi_import(self, event) -> None:
+        f = self._roi_upload.value
+        self.import_roi(f.name, f.content)
+
+    def import_roi(self, filename: str, content: bytes) -> int:
+        """What "Import ROI" does: read a colored PLY and carry its ROI onto the scene's points
+        (undoable). Returns the number of ROI points."""
         from tsvec_core._io import load_colored_ply
 
         with self._lock:
             p, editor = self.prepared, self.editor
         if p is None or editor is None:
             raise TsvecInputError("load a scene before importing an ROI")
-        f = self._roi_upload.value
+        f = viser.UploadedFile(filename, content)
         if not f.name.lower().endswith(".ply"):
             raise TsvecInputError(f"ROI import '{f.name}': expected a colored .ply file")
         path = store_upload(self.upload_dir, f.name, f.content, self.options.upload_cap_mb)
@@ -791,9 +810,17 @@ class Studio:
             )
         editor.set(roi)
         self._roi_changed()
-        self.notify("ROI", f"Imported {int(np.sum(roi > ROI_THRESHOLD))} ROI points from {f.name}.")
+        n = int(np.sum(roi > ROI_THRESHOLD))
+        self.notify("ROI", f"Imported {n} ROI points from {f.name}.")
+        return n
 
     def _on_roi_export(self, event) -> None:
+        name, data = self.roi_file()
+        event.client.send_file_download(name, data, save_immediately=True)
+
+    def roi_file(self) -> tuple[str, bytes]:
+        """``(file name, bytes)`` of the current ROI as a benchmark-format colored PLY (mesh
+        frame and units)."""
         from tsvec_core._io import save_colored_ply
 
         with self._lock:
@@ -806,7 +833,7 @@ class Studio:
             out = Path(d) / f"{sc.name}_roi.ply"
             save_colored_ply(out, pts_mesh, _opt(sc.normals), np.asarray(editor.roi))
             data = out.read_bytes()
-        event.client.send_file_download(f"{sc.name}_roi.ply", data, save_immediately=True)
+        return f"{sc.name}_roi.ply", data
 
     # ================================================================== planning ==============
     def plan_request(self) -> PlanRequest:
@@ -928,7 +955,7 @@ class Studio:
             elif ev.kind == "error":
                 self.notify("Plan failed", ev.message, error=True)
             if ev.kind in ("done", "cancelled", "error"):
-                if not self.worker.busy("plan"):
+                if not self.worker.busy("plan", exclude=ev.job_id):
                     self._cancel_btn.disabled = True
                 if ev.kind == "cancelled" and ev.payload is None:
                     self._live_md.content = "_Cancelled._"

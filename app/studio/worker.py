@@ -165,11 +165,11 @@ class Worker:
             self._emit(j, "cancelled", message="cancelled before it started")
         return hit
 
-    def busy(self, slot: str | None = None) -> bool:
-        """True while a job (of ``slot``) runs or waits."""
+    def busy(self, slot: str | None = None, exclude: int | None = None) -> bool:
+        """True while a job (of ``slot``; other than job id ``exclude``) runs or waits."""
         with self._cond:
             jobs = ([self._current] if self._current else []) + self._pending
-            return any(slot is None or j.slot == slot for j in jobs)
+            return any((slot is None or j.slot == slot) and j.job_id != exclude for j in jobs)
 
     def current(self) -> tuple[int, str, str] | None:
         """``(job_id, slot, title)`` of the running job, or None."""
