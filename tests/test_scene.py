@@ -214,3 +214,15 @@ def test_benchmark_scenes_normalisation_and_normals(tmp_path: Path) -> None:
     )
     assert mu.name == "mustardbottle" and mu.normals_source == "mesh"
     assert int(np.sum(mu.roi > 0.1)) == 1365
+
+
+def test_colored_ply_without_roi_covers_everything(tmp_path: Path) -> None:
+    from tsvec_core._io import save_colored_ply
+
+    m = trimesh.creation.icosphere(subdivisions=4)
+    pts, _ = trimesh.sample.sample_surface(m, 2500, seed=2)
+    f = tmp_path / "plain_colored.ply"
+    save_colored_ply(f, np.asarray(pts), None, np.zeros(2500))
+    s = scene_from_colored_ply(f, config=SMALL, cache_dir=tmp_path)
+    assert s.name == "plain" and s.normals_source == "estimated"
+    np.testing.assert_allclose(s.roi, 1.0)

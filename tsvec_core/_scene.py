@@ -561,12 +561,10 @@ def scene_from_colored_ply(
     mesh = load_mesh(mesh_path) if mesh_path is not None else None
     if name is None:
         name = p.stem[: -len("_colored")] if p.stem.endswith("_colored") else p.stem
-    if not np.any(cloud.roi > 0):
-        raise TsvecInputError(f"{p}: no ROI (no point has green > 0)")
     return prepare_scene(
         cloud.points,
         cloud.normals,
-        cloud.roi,
+        cloud.roi if np.any(cloud.roi > 0) else None,  # no ROI painted: cover everything
         name=name,
         units=units or "unitless",
         mesh=mesh,
