@@ -555,6 +555,7 @@ def scene_from_colored_ply(
     With ``mesh_path`` the normalisation uses the mesh's bounding box (as the benchmark does)
     and the mesh is kept (object frame). Normals: the PLY's (flipped to agree with a watertight
     mesh), else the closest mesh face's, else PCA estimates; ``Scene.normals_source`` says which.
+    A file without any ROI (no green) gives ROI = 1 everywhere.
     """
     p = Path(path)
     cloud: ColoredCloud = load_colored_ply(p)
