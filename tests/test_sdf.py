@@ -244,7 +244,7 @@ def test_mesh_with_sign_term(tmp_path):
     cfg = dataclasses.replace(SPHERE_CFG, steps=300, sign_weight=1.0, n_train_points=5000)
     model, rep = train_sdf(p, n, cfg, cache_dir=tmp_path, mesh=m)
     assert rep.source == "mesh"
-    # Held-out points are on the analytic sphere, the mesh is a polyhedron up to ~1e-3 inside it.
+    # Held-out points are on the analytic sphere; the mesh is a polyhedron slightly inside it.
     # Reached: 2.8e-4 and 0.37°.
     assert rep.mean_abs_surface < 1.5e-3 and rep.mean_normal_angle_deg < 1.5, rep
     assert float(sdf_value(model, jnp.full((3,), 0.5))) < -0.2

@@ -130,7 +130,7 @@ def _softplus1(x: jax.Array) -> jax.Array:
     """``log(1 + e^x)``, stable; with a plain sigmoid derivative rule.
 
     ``jax.nn.softplus`` goes through ``logaddexp`` whose derivative graph (with inf guards) is
-    about 1.5x slower in the double-backprop training step on CPU; this one is equivalent for
+    1.3-1.7x slower in the double-backprop training step on CPU; this one is equivalent for
     finite inputs and stays C^∞ (the derivative rule is itself differentiable).
     """
     return jnp.maximum(x, 0.0) + jnp.log1p(jnp.exp(-jnp.abs(x)))
