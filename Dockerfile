@@ -21,9 +21,11 @@ WORKDIR /opt/tsvec
 COPY scripts/install.sh scripts/install.sh
 RUN bash scripts/install.sh --system-only --image
 
-# Then the project itself, with the IPOPT baseline.
+# Then the project itself, with the IPOPT baseline. GPU variant (see docs/deploy.md):
+#   docker build --build-arg TSVEC_EXTRAS=ipopt,gpu -t tsvec:gpu .
+ARG TSVEC_EXTRAS=ipopt
 COPY . .
-RUN bash scripts/install.sh --python-only --image --extras ipopt
+RUN bash scripts/install.sh --python-only --image --extras "${TSVEC_EXTRAS}"
 
 # An unprivileged user owns the data volume; nothing else is writable by it.
 RUN groupadd --gid 10001 tsvec \
