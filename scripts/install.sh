@@ -116,7 +116,7 @@ PY
     fi
     local pip_args=(install --disable-pip-version-check --progress-bar off)
     if [[ $image -eq 1 ]]; then pip_args+=(--no-cache-dir --root-user-action=ignore); fi
-    local target="$REPO[$extras]"
+    local target="${REPO}[${extras}]"
     [[ -z "$extras" || "$extras" == none ]] && target="$REPO"
     if [[ $editable -eq 1 ]]; then pip_args+=(-e "$target"); else pip_args+=("$target"); fi
     log "$("$python_bin" -V 2>&1) ($where): pip ${pip_args[*]}"
