@@ -87,7 +87,7 @@ class Problem:
         if self.grid is not None:
             from ._neighbors import knn as grid_knn
 
-            return grid_knn(self.grid, self.points, queries)
+            return grid_knn(self.grid, self.points, queries, self.knn_k)
         d2_all = jnp.sum((queries[..., None, :] - self.points) ** 2, axis=-1)
         neg, idx = jax.lax.top_k(-d2_all, self.knn_k)
         return idx, -neg

@@ -77,7 +77,7 @@ def _kernel_row(params: SteinParams, Xs: jax.Array, Xj: jax.Array):
     return k, grad, Ad  # (N,), (N, T, 6), (N, T, 6, 6)
 
 
-def _directions(problem: Problem, params: SteinParams, X: jax.Array, g: jax.Array, j: jax.Array):
+def _directions(params: SteinParams, X: jax.Array, g: jax.Array, j: jax.Array):
     """φ_j (T, 6), transported kernel gradients ĝ_ij (N, T, 6) and k_ij (N,) for particle j."""
     k, grad_k, Ad = _kernel_row(params, X, X[j])
     if not params.repulsion:
@@ -89,39 +89,39 @@ def _directions(problem: Problem, params: SteinParams, X: jax.Array, g: jax.Arra
     return phi, g_hat, k
 
 
-def _structured_solve(params, band_all, U_self, phi, g_hat, k, j):
+def _structured_solve(params, band_all, U_self, phi, g_hat, k):
     N = k.shape[0]
     k2 = k**2 / N
-    band = jnp.einsum("i,itkab->tkab", k2, band_all)
-    band = _linalg.add_diagonal(band, params.damping * jnp.sum(k2))
     kappa = jnp.sum(k2)
+    band = jnp.einsum("i,itkab->tkab", k2, band_all)
+    band = _linalg.add_diagonal(band, params.damping * kappa)
     U = jnp.concatenate([jnp.sqrt(kappa) * U_self, g_hat / jnp.sqrt(N)], axis=0)
     return _linalg.solve_banded_lowrank(band, U, phi)
 
 
-def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
-    X = state.X
+def stein_update(
+    params: SteinParams, X: jax.Array, g: jax.Array, band_all: jax.Array, U_all: jax.Array
+) -> jax.Array:
+    """Update directions α (N, T, 6) from energy gradients and Gauss–Newton factors.
+
+    Args:
+        X: (N, T, 7) particles; g: (N, T, 6) right-perturbation gradients of V;
+        band_all: (N, T, 3, 6, 6) banded part of each H_i; U_all: (N, r, T, 6) low-rank rows
+            of each H_i (``H_i = band_i + Σ_a u_a u_aᵀ``). Ignored when not preconditioned.
+    """
     N, T = X.shape[:2]
-    lin = batched_linearize(problem, X)
-    g = jax.vmap(_energy.gradient)(lin)  # (N, T, 6)
-    if params.preconditioned:
-        band_all = jax.vmap(_energy.gn_band)(lin)  # (N, T, 3, 6, 6)
-        U_all = jax.vmap(_energy.lowrank_factor)(lin)  # (N, S, T, 6)
-        if params.precond == "exact":
-            H_all = jax.lax.map(
-                lambda a: (
-                    _linalg.band_to_dense(a[0])
-                    + jnp.einsum(
-                        "ai,aj->ij",
-                        a[1].reshape(a[1].shape[0], -1),
-                        a[1].reshape(a[1].shape[0], -1),
-                    )
-                ),
-                (band_all, U_all),
-            )  # (N, 6T, 6T)
+    if params.preconditioned and params.precond == "exact":
+        r = U_all.shape[1]
+        H_all = jax.lax.map(
+            lambda a: (
+                _linalg.band_to_dense(a[0])
+                + jnp.einsum("ai,aj->ij", a[1].reshape(r, -1), a[1].reshape(r, -1))
+            ),
+            (band_all, U_all),
+        )  # (N, 6T, 6T)
 
     def per_particle(j):
-        phi, g_hat, k = _directions(problem, params, X, g, j)
+        phi, g_hat, k = _directions(params, X, g, j)
         if not params.preconditioned:
             return phi
         if params.precond == "exact":
@@ -130,9 +130,18 @@ def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> Stei
             S = jnp.einsum("i,iab->ab", k2, H_all) + Gf.T @ Gf / N
             S = S + params.damping * jnp.sum(k2) * jnp.eye(6 * T, dtype=X.dtype)
             return jnp.linalg.solve(S, phi.reshape(-1)).reshape(T, 6)
-        return _structured_solve(params, band_all, U_all[j], phi, g_hat, k, j)
+        return _structured_solve(params, band_all, U_all[j], phi, g_hat, k)
 
-    alpha = jax.lax.map(per_particle, jnp.arange(N), batch_size=MAP_BATCH)
+    return jax.lax.map(per_particle, jnp.arange(N), batch_size=MAP_BATCH)
+
+
+def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
+    X = state.X
+    lin = batched_linearize(problem, X)
+    g = jax.vmap(_energy.gradient)(lin)  # (N, T, 6)
+    band_all = jax.vmap(_energy.gn_band)(lin)  # (N, T, 3, 6, 6)
+    U_all = jax.vmap(_energy.lowrank_factor)(lin)  # (N, S, T, 6)
+    alpha = stein_update(params, X, g, band_all, U_all)
     X_new = _lie.normalize(_lie.rplus(X, params.step * alpha))
     return SteinState(X=X_new, V=batched_energy(problem, X_new))
 
