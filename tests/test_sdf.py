@@ -44,6 +44,13 @@ BUNNY_CFG = SdfConfig(steps=600)
 TINY = SdfConfig(width=16, depth=2, steps=5, batch=64)
 
 
+# Jitted once per model shape: eager calls compile every primitive, which is slow on 2 cores.
+F1 = jax.jit(sdf_value)
+FB = jax.jit(jax.vmap(sdf_value, in_axes=(None, 0)))
+G1 = jax.jit(sdf_value_and_grad)
+H1 = jax.jit(jax.hessian(sdf_value, argnums=1))
+
+
 def _sphere(n: int, seed: int, c=0.5, r=0.3) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     d = rng.normal(size=(n, 3))
@@ -73,10 +80,10 @@ def bunny_obj() -> trimesh.Trimesh:
 
 def test_geometric_init_is_sphere_of_radius_half():
     model = _init_model(0, 128, 4)
-    f = jax.jit(jax.vmap(sdf_value, in_axes=(None, 0)))
+    f = FB
     c = jnp.full((3,), 0.5)
     # IGR's init is only approximately a sphere: centre ≈ -0.5 and a zero crossing near r=0.5.
-    assert float(sdf_value(model, c)) < -0.3
+    assert float(F1(model, c)) < -0.3
     d = jnp.asarray(_sphere(200, 0, r=1.0)[1])
     assert np.all(np.asarray(f(model, c + 0.8 * d)) > 0.0)
     assert np.all(np.asarray(f(model, c + 0.2 * d)) < 0.0)
@@ -92,12 +99,12 @@ def test_sphere_fit(sphere_fit):
     assert mean_abs < 5e-4, mean_abs
     assert ang < 1.0, ang
     assert rep.mean_abs_surface < 5e-4 and rep.mean_normal_angle_deg < 1.0, rep
-    assert float(sdf_value(model, jnp.full((3,), 0.5))) < -0.2  # true value -0.3
-    assert float(sdf_value(model, jnp.zeros(3))) > 0.3  # true value √0.75 - 0.3 = 0.566
+    assert float(F1(model, jnp.full((3,), 0.5))) < -0.2  # true value -0.3
+    assert float(F1(model, jnp.zeros(3))) > 0.3  # true value √0.75 - 0.3 = 0.566
     # Off the surface it is close to a distance (eikonal term): check at r = 0.4 and 0.2.
     d = n2[:200]
-    out = jax.vmap(sdf_value, in_axes=(None, 0))(model, jnp.asarray(0.5 + 0.4 * d))
-    inn = jax.vmap(sdf_value, in_axes=(None, 0))(model, jnp.asarray(0.5 + 0.2 * d))
+    out = FB(model, jnp.asarray(0.5 + 0.4 * d))
+    inn = FB(model, jnp.asarray(0.5 + 0.2 * d))
     assert np.allclose(np.asarray(out), 0.1, atol=0.02)
     assert np.allclose(np.asarray(inn), -0.1, atol=0.02)
 
@@ -105,16 +112,16 @@ def test_sphere_fit(sphere_fit):
 def test_value_and_grad_consistent_and_smooth(sphere_fit):
     _, _, _, model, _ = sphere_fit
     p = jnp.array([0.5, 0.5, 0.82])
-    f, g = jax.jit(sdf_value_and_grad)(model, p)
+    f, g = G1(model, p)
     assert g.shape == (3,) and f.shape == ()
-    np.testing.assert_allclose(float(f), float(sdf_value(model, p)), rtol=1e-6)
+    np.testing.assert_allclose(float(f), float(F1(model, p)), rtol=1e-6)
     # Finite differences of the gradient agree with the Hessian (C^2, no kinks).
-    h = jax.hessian(sdf_value, argnums=1)(model, p)
+    h = H1(model, p)
     assert h.shape == (3, 3) and np.all(np.isfinite(np.asarray(h)))
     eps = 1e-3
     for k in range(3):
         e = jnp.zeros(3).at[k].set(eps)
-        fd = (sdf_value_and_grad(model, p + e)[1] - sdf_value_and_grad(model, p - e)[1]) / (2 * eps)
+        fd = (G1(model, p + e)[1] - G1(model, p - e)[1]) / (2 * eps)
         np.testing.assert_allclose(np.asarray(fd), np.asarray(h[:, k]), atol=0.05)
     # The sphere's Hessian at the surface has eigenvalues ≈ 1/r = 3.3 tangentially, 0 radially.
     ev = np.sort(np.linalg.eigvalsh(np.asarray(h)))
@@ -183,8 +190,7 @@ def test_save_load_roundtrip(sphere_fit, tmp_path):
     m2 = load_sdf(path)
     assert isinstance(m2, SdfModel)
     q = jnp.asarray(np.random.default_rng(0).uniform(size=(50, 3)), jnp.float32)
-    f = jax.vmap(sdf_value, in_axes=(None, 0))
-    np.testing.assert_array_equal(np.asarray(f(model, q)), np.asarray(f(m2, q)))
+    np.testing.assert_array_equal(np.asarray(FB(model, q)), np.asarray(FB(m2, q)))
     with pytest.raises(TsvecInputError, match="m2.npz"):
         load_sdf(tmp_path / "m2.npz")
 
@@ -219,7 +225,7 @@ def test_bunny_mesh_fit(bunny_obj, tmp_path):
     dense, _ = trimesh.sample.sample_surface(bunny_obj, 200_000, seed=3)
     far = cKDTree(dense).query(q)[0] > 0.03
     inside = bunny_obj.contains(q[far])
-    f = np.asarray(jax.jit(jax.vmap(sdf_value, in_axes=(None, 0)))(model, jnp.asarray(q[far])))
+    f = np.asarray(FB(model, jnp.asarray(q[far], jnp.float32)))
     agree = np.mean((f < 0) == inside)
     assert far.sum() > 1000 and inside.sum() > 100
     assert agree > 0.99, agree
@@ -241,10 +247,10 @@ def test_mesh_with_sign_term(tmp_path):
     m = trimesh.creation.icosphere(subdivisions=4, radius=0.3)
     m.apply_translation([0.5, 0.5, 0.5])
     p, n = _sphere(1000, seed=4)
-    cfg = dataclasses.replace(SPHERE_CFG, steps=300, sign_weight=1.0, n_train_points=5000)
+    cfg = dataclasses.replace(SPHERE_CFG, steps=200, sign_weight=1.0, n_train_points=3000)
     model, rep = train_sdf(p, n, cfg, cache_dir=tmp_path, mesh=m)
     assert rep.source == "mesh"
     # Held-out points are on the analytic sphere; the mesh is a polyhedron slightly inside it.
-    # Reached: 2.8e-4 and 0.37°.
+    # Reached: 2.9e-4 and 0.45°.
     assert rep.mean_abs_surface < 1.5e-3 and rep.mean_normal_angle_deg < 1.5, rep
-    assert float(sdf_value(model, jnp.full((3,), 0.5))) < -0.2
+    assert float(F1(model, jnp.full((3,), 0.5))) < -0.2
