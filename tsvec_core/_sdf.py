@@ -226,8 +226,12 @@ def _safe_norm(x: jax.Array) -> jax.Array:
     return jnp.sqrt(jnp.sum(x * x, axis=-1) + 1e-12)
 
 
+def _chunk_len(config: SdfConfig) -> int:
+    return int(min(config.chunk, config.steps))
+
+
 def _make_train_chunk(config: SdfConfig, opt: optax.GradientTransformation, use_sign: bool):
-    """One jitted call = ``config.chunk`` Adam steps inside a ``lax.scan``."""
+    """One jitted call = ``_chunk_len(config)`` Adam steps inside a ``lax.scan``."""
     bsz = config.batch
     n_unif = max(bsz // 8, 1)
     lo, hi = -config.box_margin, 1.0 + config.box_margin
@@ -275,7 +279,7 @@ def _make_train_chunk(config: SdfConfig, opt: optax.GradientTransformation, use_
 
     @jax.jit
     def run_chunk(model, opt_state, start, base_key, data):
-        idx = start + jnp.arange(config.chunk)
+        idx = start + jnp.arange(_chunk_len(config))
         (model, opt_state), losses = jax.lax.scan(
             lambda c, i: step(c, i, base_key, data), (model, opt_state), idx
         )
@@ -482,7 +486,7 @@ def _train(
     opt_state = jax.jit(opt.init)(model)
     data = tuple(jnp.asarray(a) for a in (tr_p, tr_n, sgn_pts, sgn))
     base_key = jax.random.PRNGKey(config.seed)
-    for s in range(0, config.steps, config.chunk):
+    for s in range(0, config.steps, _chunk_len(config)):
         model, opt_state, _ = run_chunk(model, opt_state, np.int32(s), base_key, data)
     return jax.block_until_ready(model)
 
