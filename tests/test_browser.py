@@ -47,15 +47,17 @@ def studio(tmp_path_factory):
     from tsvec_core._sdf import SdfConfig
 
     data = tmp_path_factory.mktemp("studio-data")
+    # Small everything so that preparation, compilation and plans take seconds (the docs
+    # screenshots use a denser cloud and more particles).
+    n_points, n_particles = (8000, 12) if DOCS_SHOTS else (2500, 6)
     s = Studio(
         StudioOptions(
             data_dir=data,
             port=0,
-            # Small everything so that preparation, compilation and plans take seconds.
-            scene_config=SceneConfig(n_points=2500, n_eig=40, knn_k=16),
+            scene_config=SceneConfig(n_points=n_points, n_eig=40, knn_k=16),
             sdf_config=SdfConfig(steps=300, width=64, depth=3, n_train_points=8000),
             initial_scene="",  # the browser picks the scene
-            plan_defaults=dict(method="tsvec", n_particles=6, iters=4000, steps=30),
+            plan_defaults=dict(method="tsvec", n_particles=n_particles, iters=4000, steps=30),
             draw_hz=5.0,
         )
     )
@@ -132,7 +134,7 @@ def test_studio_in_browser(studio):
             pts = np.asarray(studio.prepared.scene.points)
             center = 0.5 * (pts.min(0) + pts.max(0))
             up = np.array([0.0, 1.0, 0.0])
-            eye = center + np.array([0.0, 0.35, 2.2])
+            eye = center + np.array([0.0, 0.3, 1.3])
 
             def camera_is_set() -> bool:
                 # The browser echoes camera changes asynchronously (and may still be echoing
@@ -158,13 +160,19 @@ def test_studio_in_browser(studio):
             page.mouse.click(x, y)
             _wait(lambda: studio.editor.n_painted > 0, 10, "painted points after the click")
             painted = pts[np.asarray(studio.editor.roi) > 0.1]
-            # The brush landed where the pixel says: every painted point is within the radius.
+            # The brush landed where the pixel says: every painted point is within the radius
+            # of the predicted hit, up to 0.01 object units (~3 px: the click is rounded to
+            # whole pixels and the browser's camera state to float32).
             d = np.linalg.norm(painted - hit.point, axis=1)
-            assert d.max() <= 0.12 + 1e-6 and len(painted) >= 20, (d.max(), len(painted))
+            assert d.max() <= 0.12 + 0.01 and len(painted) >= 20, (d.max(), len(painted))
+            time.sleep(0.4)  # the viewer throttles clicks
             page.mouse.click(x + 40, y)  # a second dab next to it
             _wait(lambda: studio.editor.n_painted > len(painted), 10, "the second dab")
             if DOCS_SHOTS:
-                time.sleep(1.0)
+                for k in range(1, 9):  # a band of dabs for the picture (clicks are throttled)
+                    time.sleep(0.4)
+                    page.mouse.click(x - 45 * k + 150, y + 6 * k - 20)
+                time.sleep(1.5)
                 page.screenshot(path=str(REPO / "docs" / "img" / "studio_paint.png"))
 
             # ---- plan #1: watch live updates arrive, then cancel -------------------------
@@ -179,7 +187,7 @@ def test_studio_in_browser(studio):
             _wait(lambda: _live_update_number(page) >= n0 + 1, 30, "a second streamed update")
             assert studio.draw_count >= 2
             if DOCS_SHOTS:
-                time.sleep(1.0)
+                time.sleep(2.5)
                 page.screenshot(path=str(REPO / "docs" / "img" / "studio_plan.png"))
             page.get_by_role("button", name="Cancel", exact=True).click()
             _wait(lambda: len(studio.runs) >= 1, 60, "the cancelled run")

@@ -8,10 +8,10 @@ from __future__ import annotations
 import numpy as np
 
 ROI_RGB = np.array([40, 200, 90], dtype=np.float64)
-DIM_RGB = np.array([85, 88, 100], dtype=np.float64)
-PARTICLE_RGB = (90, 160, 255)
-BEST_RGB = (255, 140, 0)
-ZAXIS_RGB = (40, 90, 255)
+DIM_RGB = np.array([150, 153, 165], dtype=np.float64)
+PARTICLE_RGB = (30, 110, 230)
+BEST_RGB = (255, 120, 0)
+ZAXIS_RGB = (200, 30, 160)
 # Distinct colours for runs drawn side by side (Tableau 10).
 RUN_COLORS = [
     (31, 119, 180),

@@ -212,6 +212,15 @@ class SurfacePicker:
             point=self.points[i].copy(), normal=np.asarray(normal, float), distance=float(t[i])
         )
 
+    def lift(self, positions: np.ndarray, amount: float) -> np.ndarray:
+        """Move points ``(..., 3)`` by ``amount`` along the normal of their nearest cloud point,
+        so that lines drawn on the surface are not hidden inside the rendered mesh."""
+        if self.normals is None or amount == 0:
+            return np.asarray(positions)
+        p = np.asarray(positions, dtype=np.float64)
+        _, i = self._tree.query(p.reshape(-1, 3), k=1)
+        return p + amount * self.normals[i].reshape(p.shape)
+
     # ---- selections ----------------------------------------------------------------------
     def brush(self, hit: Hit, radius: float) -> np.ndarray:
         """Points within Euclidean ``radius`` of the hit that face the same side: bool ``(P,)``."""

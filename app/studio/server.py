@@ -127,6 +127,7 @@ class Studio:
         self._drawn_seq = 0
         self.draw_count = 0  # live particle redraws sent to the browsers (tests read it)
         self._job_status: dict[str, JobEvent] = {}
+        self._job_seen: dict[str, float] = {}  # when the last event of each slot arrived
         self._warm_key: tuple | None = None
         self._warm_seconds: float | None = None
         self.shown_generation = 0  # generation of the scene whose geometry is on screen
@@ -573,7 +574,7 @@ class Studio:
         self._update_radius_slider()
         if self.picker is not None:  # dots about as wide as the point spacing
             self._point_size.value = float(
-                np.clip(round(1.1 * self.picker.spacing, 3), 0.001, 0.03)
+                np.clip(round(0.9 * self.picker.spacing, 3), 0.001, 0.03)
             )
         self._source_dd.value = prepared.source.label
         self._clear_plan_nodes()
@@ -592,11 +593,16 @@ class Studio:
         if prepared is not None:
             pts = np.asarray(prepared.scene.points)
             center = 0.5 * (pts.min(0) + pts.max(0))
-        # A three-quarter view from the +x/+z side, 2.2 object sizes away.
+        # A three-quarter view from above, far enough that the bounding sphere fills ~85% of
+        # the (default 75 degree) vertical field of view.
         side = np.cross(up, [1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0, 0, 1.0])
         side /= np.linalg.norm(side)
         fwd = np.cross(side, up)
-        pos = center + 1.6 * side + 1.0 * fwd + 0.9 * up
+        radius = 0.87
+        if prepared is not None:
+            radius = 0.5 * float(np.linalg.norm(pts.max(0) - pts.min(0)))
+        view = 1.6 * side + 0.8 * fwd + 0.9 * up
+        pos = center + view / np.linalg.norm(view) * radius / np.sin(np.deg2rad(37.5)) * 1.15
         client.camera.up_direction = tuple(up)
         client.camera.position = tuple(pos)
         client.camera.look_at = tuple(center)
@@ -932,6 +938,7 @@ class Studio:
         """Worker thread: store results, update the status; heavy drawing is left to the pump."""
         with self._lock:
             self._job_status[ev.slot] = ev
+            self._job_seen[ev.slot] = time.monotonic()
         if ev.slot == "scene":
             if ev.kind == "progress" and isinstance(ev.payload, PreparedScene):
                 self._install_scene(ev.payload)
@@ -970,6 +977,7 @@ class Studio:
         with self._lock:
             p = self.prepared
             jobs = dict(self._job_status)
+            seen = dict(self._job_seen)
         cur = self.worker.current()
         if cur is not None and cur[0] == finished:
             cur = None  # the event that triggered this update ended that job
@@ -984,8 +992,10 @@ class Studio:
         if cur is not None:
             ev = jobs.get(cur[1])
             msg = ev.message if ev is not None and ev.job_id == cur[0] and ev.message else cur[2]
-            el = time.monotonic() - _job_t0(ev) if ev is not None and ev.job_id == cur[0] else 0
-            busy = f"⏳ {msg} ({el:.0f} s)"
+            el = 0.0
+            if ev is not None and ev.job_id == cur[0]:
+                el = ev.elapsed + time.monotonic() - seen.get(cur[1], time.monotonic())
+            busy = f"**Working:** {msg} ({el:.0f} s)"
             frac = ev.fraction if ev is not None and ev.job_id == cur[0] else None
             self._job_progress.visible = True
             self._job_progress.animated = frac is None
@@ -1015,14 +1025,14 @@ class Studio:
                 return
             self._drawn_seq = seq
         scene = self.server.scene
-        poses = np.asarray(snap.poses)
+        poses = self._lifted(np.asarray(snap.poses))
         with self.server.atomic():
             if self._show_particles.value:
                 scene.add_line_segments(
                     "/plan/particles",
                     draw.polyline_segments(poses[..., 4:]),
                     colors=draw.PARTICLE_RGB,
-                    thickness=1.5,
+                    thickness=2.0,
                     thickness_units="screen",
                 )
             else:
@@ -1053,6 +1063,16 @@ class Studio:
             y = h[:, 1] if len(h) > 1 else np.array([h[0, 1], h[0, 1]])
             self._vplot.data = (x.astype(np.float64), np.maximum(y, 1e-12).astype(np.float64))
 
+    def _lifted(self, poses: np.ndarray) -> np.ndarray:
+        """Poses (..., 7) with positions lifted 1.5 point spacings off the surface (display)."""
+        with self._lock:
+            picker = self.picker
+        if picker is None:
+            return poses
+        out = np.array(poses, dtype=np.float64)
+        out[..., 4:] = picker.lift(out[..., 4:], 1.5 * picker.spacing)
+        return out
+
     def _clear_plan_nodes(self) -> None:
         for name in ("/plan/particles", "/plan/best", "/result", "/paint/cursor"):
             self.server.scene.remove_by_name(name)
@@ -1069,7 +1089,7 @@ class Studio:
                 "/scene/mesh",
                 vertices=np.asarray(mesh.vertices, dtype=np.float32),
                 faces=np.asarray(mesh.faces, dtype=np.uint32),
-                color=(205, 205, 215),
+                color=(222, 222, 230),
                 flat_shading=False,
             )
         else:
@@ -1200,7 +1220,7 @@ class Studio:
                 color = draw.RUN_COLORS[(r.run_id - 1) % len(draw.RUN_COLORS)]
                 scene.add_line_segments(
                     f"/result/overlay/run{r.run_id}",
-                    draw.polyline_segments(np.asarray(r.best_poses)[:, 4:]),
+                    draw.polyline_segments(self._lifted(np.asarray(r.best_poses))[:, 4:]),
                     colors=color,
                     thickness=3.0,
                     thickness_units="screen",
@@ -1208,13 +1228,13 @@ class Studio:
         if self._show_best.value:
             scene.add_line_segments(
                 "/result/best",
-                draw.polyline_segments(np.asarray(run.best_poses)[:, 4:]),
+                draw.polyline_segments(self._lifted(np.asarray(run.best_poses))[:, 4:]),
                 colors=draw.BEST_RGB,
                 thickness=4.0,
                 thickness_units="screen",
             )
         if self._show_frames.value:
-            poses = np.asarray(run.best_poses)
+            poses = self._lifted(np.asarray(run.best_poses))
             scene.add_line_segments(
                 "/result/zaxes",
                 draw.z_axis_segments(poses, length=0.04),
@@ -1260,10 +1280,6 @@ class Studio:
 # ===================================================================== module helpers =======
 def _opt(a):
     return None if a is None else np.asarray(a)
-
-
-def _job_t0(ev: JobEvent | None) -> float:
-    return time.monotonic() - ev.elapsed if ev is not None else time.monotonic()
 
 
 def _up_vector(name: str) -> np.ndarray:
