@@ -24,27 +24,26 @@ def build_parser() -> argparse.ArgumentParser:
             "browser, plan coverage trajectories live in a background worker, inspect the "
             "results and download the trajectory. Open the printed address in a browser."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument(
         "--host",
         default=os.environ.get("TSVEC_HOST", "127.0.0.1"),
         help="address to listen on; 0.0.0.0 exposes the studio to the network (containers) "
-        "[env TSVEC_HOST]",
+        "(default 127.0.0.1) [env TSVEC_HOST]",
     )
     p.add_argument(
         "--port",
         type=int,
         default=int(os.environ.get("TSVEC_PORT", "8080")),
         help="TCP port; if it is taken the next free one is used (the address is printed); "
-        "0 picks any free port [env TSVEC_PORT]",
+        "0 picks any free port (default 8080) [env TSVEC_PORT]",
     )
     p.add_argument(
         "--data-dir",
         default=os.environ.get("TSVEC_STUDIO_DATA_DIR", DEFAULT_DATA_DIR),
         help="working folder: scene/SDF caches (cache/), uploads (uploads/), the JAX "
         "compilation cache (jax_cache/); benchmark scenes are also looked for in "
-        "DATA_DIR/benchmark_scenes [env TSVEC_STUDIO_DATA_DIR]",
+        "DATA_DIR/benchmark_scenes (default ~/.local/share/tsvec) [env TSVEC_STUDIO_DATA_DIR]",
     )
     p.add_argument(
         "--headless",
@@ -74,7 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="neural SDF training steps (default: the core's SdfConfig)",
     )
-    p.add_argument("--max-upload-mb", type=float, default=50.0, help="largest mesh upload accepted")
+    p.add_argument(
+        "--max-upload-mb",
+        type=float,
+        default=50.0,
+        help="largest mesh upload accepted, in MB (default 50)",
+    )
     p.add_argument(
         "--no-warmup",
         action="store_true",

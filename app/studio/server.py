@@ -939,6 +939,17 @@ class Studio:
         with self._lock:
             self._job_status[ev.slot] = ev
             self._job_seen[ev.slot] = time.monotonic()
+        if ev.kind == "progress":
+            log.debug("%s: %s", ev.title, ev.message)
+        else:
+            (log.warning if ev.kind == "error" else log.info)(
+                "job %d %s: %s%s (%.1f s)",
+                ev.job_id,
+                ev.title,
+                ev.kind,
+                f" — {ev.message}" if ev.message else "",
+                ev.elapsed,
+            )
         if ev.slot == "scene":
             if ev.kind == "progress" and isinstance(ev.payload, PreparedScene):
                 self._install_scene(ev.payload)
