@@ -98,12 +98,29 @@ def _af_residual_one(problem: Problem, x: jax.Array) -> jax.Array:
 
 
 def _af_jacobian_one(problem: Problem, x: jax.Array) -> tuple[jax.Array, jax.Array]:
-    def fn(delta):
-        return _af_residual_one(problem, _lie.rplus(x, delta))
+    """[r_a, r_f] (2,) and their right-perturbation Jacobian (2, 6) for one pose.
 
-    zero = jnp.zeros(6, x.dtype)
-    r, jac = jax.jvp(fn, (zero,), (zero,))[0], jax.jacfwd(fn)(zero)
-    return r, jac
+    Closed form on top of the SDF's value, gradient and Hessian (one forward-over-reverse pass
+    with 3 tangents instead of 6): with ``p' = p + R v`` and ``z' = R exp(ω) e_z``,
+    ``∂r_f/∂v = √w_f ∇fᵀR``, ``∂n/∂p = (I − nnᵀ) ∇²f / ‖∇f‖``, ``∂r_a/∂v = √w_a zᵀ(∂n/∂p) R``
+    and ``∂r_a/∂ω = √w_a (e_z × Rᵀn)ᵀ``.
+    """
+    p = _lie.translation(x)
+    sdf = lambda q: problem.sdf_fn(problem.sdf_params, q)  # noqa: E731
+    grad_fn = jax.grad(sdf)
+    f = sdf(p)
+    grad, hess = grad_fn(p), jax.jacfwd(grad_fn)(p)
+    gnorm = jnp.sqrt(jnp.sum(grad**2) + 1e-12)
+    n = grad / gnorm
+    dn_dp = (jnp.eye(3, dtype=p.dtype) - jnp.outer(n, n)) @ hess / gnorm
+    R = _lie.se3(x).rotation().as_matrix()
+    z = R[:, 2]
+    wa, wf = jnp.sqrt(problem.weights.align), jnp.sqrt(problem.weights.attach)
+    r = jnp.stack([wa * (jnp.dot(z, n) - 1.0), wf * f])
+    ez = jnp.array([0.0, 0.0, 1.0], dtype=p.dtype)
+    J_a = jnp.concatenate([wa * (z @ dn_dp) @ R, wa * jnp.cross(ez, R.T @ n)])
+    J_f = jnp.concatenate([wf * grad @ R, jnp.zeros(3, p.dtype)])
+    return r, jnp.stack([J_a, J_f])
 
 
 def _smooth_jacobian(problem: Problem, X: jax.Array) -> tuple[jax.Array, jax.Array]:
