@@ -29,6 +29,9 @@ PLAN_PARAM_LIMITS = {
     "report_every": (0.05, 60.0),
     "init_noise": (0.0, 1.0),
 }
+# Particles × waypoints bound the planner's memory (the ergodic term evaluates every eigenfunction
+# at every waypoint of every particle): 100 000 poses is 5× the paper's 100 × 200.
+MAX_POSES = 100_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -204,6 +207,11 @@ def validate_request(req: PlanRequest, n_points: int) -> None:
         v = getattr(req, name)
         if not (np.isfinite(v) and lo <= v <= hi):
             raise TsvecInputError(f"{name}={v!r} must be in [{lo:g}, {hi:g}]")
+    if req.n_particles * req.steps > MAX_POSES:
+        raise TsvecInputError(
+            f"n_particles × steps = {req.n_particles} × {req.steps} is over {MAX_POSES} poses: "
+            "use fewer particles or fewer steps T (memory grows with their product)"
+        )
     for name, v in req.weights.items():
         if not (np.isfinite(v) and 0.0 <= v <= 1e6):
             raise TsvecInputError(f"weight {name}={v!r} must be a finite number in [0, 1e6]")

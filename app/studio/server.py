@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import logging
+import os
 import tempfile
 import threading
 import time
@@ -42,6 +44,7 @@ from .catalog import (
     SceneSource,
     benchmark_sources,
     builtin_sources,
+    safe_upload_name,
     store_upload,
 )
 from .jobs import (
@@ -56,6 +59,7 @@ from .jobs import (
     warm_up,
 )
 from .painting import ROI_THRESHOLD, CameraView, RoiEditor, SurfacePicker
+from .results import ResultStore, restore_run, run_files, write_atomic
 from .worker import JobEvent, Worker, describe_exception
 
 log = logging.getLogger("tsvec.studio")
@@ -82,6 +86,12 @@ class StudioOptions:
             ``steps``, ``chunk`` …), e.g. small values for tests.
         mesh_dir: folder of built-in meshes (``static_meshes/``).
         draw_hz: live redraw rate of the plan (>= 2 so updates arrive at least every 0.5 s).
+        max_runs, max_runs_mb: runs kept in memory (the run list); older ones are dropped from
+            memory (their result folders stay on disk). At start the newest ``max_runs`` stored
+            results are listed.
+        persist: write every finished run to ``data_dir/results/`` (see app/studio/results.py).
+        heartbeat_s: period of ``data_dir/status.json`` (worker liveness for health checks;
+            0 disables it).
     """
 
     data_dir: Path
@@ -96,6 +106,10 @@ class StudioOptions:
     mesh_dir: Path = STATIC_MESH_DIR
     draw_hz: float = 4.0
     label: str = "tsvec studio"
+    max_runs: int = 50
+    max_runs_mb: float = 1024.0
+    persist: bool = True
+    heartbeat_s: float = 5.0
 
 
 class Studio:
@@ -135,6 +149,11 @@ class Studio:
         self._scene_ready = threading.Event()
         self.sources: list[SceneSource] = []
         self._run_selected_cbs: list[Callable[[RunRecord | None], None]] = []
+        self._next_run_id = 1
+        self._run_meta: dict[int, dict[str, Any]] = {}  # run_id -> result_id, basis_key, units
+        self.results: ResultStore | None = (
+            ResultStore(self.data_dir / "results") if options.persist else None
+        )
 
         self.server = viser.ViserServer(
             host=options.host, port=options.port, label=options.label, verbose=False
@@ -144,6 +163,8 @@ class Studio:
         self._build_gui()
         self._register_pointer()
         self.server.on_client_connect(self._on_connect)
+        self._limit_uploads()
+        self._restore_results()
         self._pump = threading.Thread(target=self._pump_loop, name="tsvec-pump", daemon=True)
         self._pump.start()
         self.refresh_sources()
@@ -577,10 +598,12 @@ class Studio:
                 np.clip(round(0.9 * self.picker.spacing, 3), 0.001, 0.03)
             )
         self._source_dd.value = prepared.source.label
+        self._rebind_runs(prepared)
         self._clear_plan_nodes()
         self._draw_scene_geometry()
         self._update_scene_md()
         self._update_roi_md()
+        self._draw_results()
         for c in self.server.get_clients().values():
             self._place_camera(c)
         self.shown_generation = prepared.generation
@@ -875,7 +898,7 @@ class Studio:
             raise TsvecInputError("the scene is still loading: wait until its points appear")
         validate_request(req, len(p.scene.points))
         with self._lock:
-            run_id = len(self.runs) + 1  # provisional; _add_run numbers runs in finishing order
+            run_id = self._next_run_id  # provisional; _add_run numbers runs in finishing order
 
         def job(ctx):
             with self._lock:
@@ -885,6 +908,13 @@ class Studio:
             return run_plan(ctx, prepared, req, run_id=run_id, publish=self._publish_live)
 
         self._cancel_btn.disabled = False
+        if self.worker.busy("plan"):
+            # The session is shared: a Plan from any browser replaces the one running.
+            self.notify(
+                "Plan",
+                "A newer Plan request replaces the running plan (latest wins); what it reached "
+                "is kept as a (cancelled) run.",
+            )
         queued = self.worker.busy("scene")
         jid = self.worker.submit("plan", f"Plan ({req.method})", job, preempts=("warmup",))
         if queued:
@@ -1019,10 +1049,15 @@ class Studio:
     def _pump_loop(self) -> None:
         period = 1.0 / max(2.0, float(self.options.draw_hz))
         last_status = 0.0
+        last_beat = 0.0
         while not self._closed.wait(period):
             try:
                 self._redraw_live()
                 now = time.monotonic()
+                hb = float(self.options.heartbeat_s)
+                if hb > 0 and now - last_beat >= hb:
+                    last_beat = now
+                    self._write_heartbeat()
                 if self.worker.current() is not None and now - last_status > 1.0:
                     self._update_status()
                     last_status = now
@@ -1151,11 +1186,21 @@ class Studio:
         )
 
     # ================================================================== results ===============
-    def _add_run(self, run: RunRecord) -> None:
+    def _add_run(self, run: RunRecord, *, select: bool | None = None) -> None:
         with self._lock:
-            run = dataclasses.replace(run, run_id=len(self.runs) + 1)
+            run = dataclasses.replace(run, run_id=self._next_run_id)
+            self._next_run_id += 1
             self.runs.append(run)
             self._live = None
+            keep_previous = run.status == "diverged" and self.selected_run is not None
+            p = self.prepared
+        if run.result is not None:
+            self._persist_run(run, p)
+        self._cap_runs()
+        if select is None:
+            # A diverged run is listed (its last finite state) but the previous result stays
+            # selected: the user asked for a plan, not for a broken one to replace a good one.
+            select = not keep_previous
         self.server.scene.remove_by_name("/plan/particles")
         self.server.scene.remove_by_name("/plan/best")
         self._plan_progress.value = 100.0 if not run.cancelled else self._plan_progress.value
@@ -1164,16 +1209,20 @@ class Studio:
             f"{run.seconds:.1f} s, V = {run.metrics.get('V', float('nan')):.5g}"
         )
         self._run_dd.options = [r.label for r in self.runs]
-        self._run_dd.value = run.label  # fires on_update -> select
-        self.select_run(run)
-        self._compare_md.content = draw.compare_table(self.runs, self._units_of)
+        if select:
+            self._run_dd.value = run.label  # fires on_update -> select
+            self.select_run(run)
+        elif self.selected_run is not None:
+            self._run_dd.value = self.selected_run.label
+        self._compare_md.content = draw.compare_table(self.runs[-8:], self._units_of)
 
     def _units_of(self, run: RunRecord) -> str:
         with self._lock:
             p = self.prepared
-        return (
-            str(p.scene.units) if p is not None and p.generation == run.generation else "unitless"
-        )
+            meta = self._run_meta.get(run.run_id, {})
+        if p is not None and p.generation == run.generation:
+            return str(p.scene.units)
+        return str(meta.get("units", "unitless"))
 
     def _select_run_by_label(self, label: str) -> None:
         for r in self.runs:
@@ -1222,7 +1271,14 @@ class Studio:
         self._metrics_md.content = f"**{run.label}** on {run.scene_name}\n\n" + draw.metrics_table(
             run.metrics, units, extra
         )
+        meta = self._run_meta.get(run.run_id, {})
+        if meta.get("result_id"):
+            self._metrics_md.content += f"\n\nSaved in `results/{meta['result_id']}/`"
         if not same_scene:
+            self._metrics_md.content += (
+                f"\n\n_Planned on **{run.scene_name}**: load that scene to see the trajectory "
+                "on its surface._"
+            )
             return
         if self._overlay.value:
             for r in runs:
@@ -1270,6 +1326,18 @@ class Studio:
             raise TsvecInputError(f"format '{fmt}' is not one of {', '.join(TRAJECTORY_FORMATS)}")
         with self._lock:
             p = self.prepared
+            meta = dict(self._run_meta.get(run.run_id, {}))
+        if run.result is None:  # restored from the results folder
+            from tsvec_core._trajectory_io import load_trajectory
+
+            if self.results is None or not meta.get("result_id"):
+                raise TsvecInputError("this run has no stored trajectory")
+            rid = meta["result_id"]
+            traj = load_trajectory(self.results.file_path(rid, "trajectory.json"))
+            if fmt == "csv":
+                traj = dataclasses.replace(traj, particles=None)
+            data = trajectory_bytes(traj, fmt)
+            return f"{run.scene_name}_{rid}_{run.request.method}.{fmt}".replace("/", "_"), data
         if p is None or p.generation != run.generation:
             raise TsvecInputError(
                 "this run belongs to another scene: reload that scene to download it"
@@ -1285,10 +1353,199 @@ class Studio:
         if run is None:
             raise TsvecInputError("no run to download: press Plan first")
         name, data = self.trajectory_file(run, self._format_dd.value)
-        event.client.send_file_download(name, data, save_immediately=True)
+        event.client.send_file_download(safe_upload_name(name), data, save_immediately=True)
+
+    # ======================================================== persistence and limits ==========
+    def _persist_run(self, run: RunRecord, prepared: PreparedScene | None) -> None:
+        """Write a finished run to ``results/`` (worker thread; a failure is logged and shown,
+        the run stays in the session)."""
+        if prepared is None or prepared.generation != run.generation:
+            return
+        meta = {"basis_key": str(prepared.scene.basis_key), "units": str(prepared.scene.units)}
+        if self.results is not None:
+            try:
+                files, manifest = run_files(run, prepared.scene, prepared.source)
+                rid = self.results.new_id(run.scene_name, run.request.method)
+                self.results.save_run(rid, files, manifest)
+                meta["result_id"] = rid
+                log.info(
+                    "result saved",
+                    extra={"event": "result_saved", "result_id": rid, "run": run.run_id},
+                )
+            except Exception as e:
+                log.error("saving run %d failed:\n%s", run.run_id, traceback.format_exc())
+                self.notify("Results", f"could not save run #{run.run_id}: {e}", error=True)
+        with self._lock:
+            self._run_meta[run.run_id] = meta
+
+    def save_joint_result(self, run: RunRecord | int, data: bytes, name: str = "") -> Path:
+        """Store a joint trajectory (robot tab) beside a run's saved result; returns its path.
+
+        Args:
+            run: the RunRecord (or its ``run_id``) the joint trajectory was computed from.
+            data: the file's bytes.
+            name: file name (default ``joint_trajectory.json``); one plain component.
+        Raises TsvecInputError when the run has no saved result or the name is not plain.
+        """
+        run_id = run if isinstance(run, int) else run.run_id
+        with self._lock:
+            rid = self._run_meta.get(run_id, {}).get("result_id")
+        if self.results is None or not rid:
+            raise TsvecInputError(f"run #{run_id} has no saved result to attach a joint file to")
+        return self.results.add_file(rid, name or "joint_trajectory.json", bytes(data))
+
+    def result_id_of(self, run: RunRecord) -> str | None:
+        """The ``results/`` folder name of a run, if it was saved."""
+        with self._lock:
+            return self._run_meta.get(run.run_id, {}).get("result_id")
+
+    def _restore_results(self) -> None:
+        """List the newest stored results as runs (their scene binds when it is loaded)."""
+        if self.results is None:
+            return
+        manifests = self.results.list()[-max(1, int(self.options.max_runs)) :]
+        restored = 0
+        for m in manifests:
+            try:
+                rec = restore_run(self.results, m, self._next_run_id)
+            except Exception as e:  # a damaged folder must not stop the studio
+                log.warning("results: cannot restore %s: %s", m.get("id"), describe_exception(e))
+                continue
+            scene = m.get("scene", {})
+            with self._lock:
+                self._run_meta[rec.run_id] = {
+                    "result_id": m["id"],
+                    "basis_key": scene.get("basis_key"),
+                    "units": scene.get("units", "unitless"),
+                }
+                self._next_run_id += 1
+                self.runs.append(rec)
+            restored += 1
+        if restored:
+            self._run_dd.options = [r.label for r in self.runs]
+            self._run_dd.value = self.runs[-1].label
+            self.select_run(self.runs[-1])
+            self._compare_md.content = draw.compare_table(self.runs[-8:], self._units_of)
+        log.info(
+            "results restored",
+            extra={
+                "event": "results_restored",
+                "count": restored,
+                "removed_partial": len(self.results.removed_at_start),
+                "dir": str(self.results.root),
+            },
+        )
+
+    def _rebind_runs(self, prepared: PreparedScene) -> None:
+        """Runs (stored or earlier in the session) of the same points join a newly loaded scene."""
+        key = str(prepared.scene.basis_key)
+        n = len(prepared.scene.points)
+        with self._lock:
+            for i, r in enumerate(self.runs):
+                meta = self._run_meta.get(r.run_id, {})
+                if (
+                    r.generation != prepared.generation
+                    and meta.get("basis_key") == key
+                    and r.request.roi.shape == (n,)
+                ):
+                    new = dataclasses.replace(
+                        r,
+                        generation=prepared.generation,
+                        request=dataclasses.replace(r.request, generation=prepared.generation),
+                    )
+                    self.runs[i] = new
+                    if self.selected_run is r:
+                        self.selected_run = new
+
+    def _cap_runs(self) -> None:
+        """Keep at most ``max_runs`` runs and ``max_runs_mb`` of their arrays in memory."""
+        cap_n = max(1, int(self.options.max_runs))
+        cap_b = float(self.options.max_runs_mb) * 1e6
+        with self._lock:
+            while len(self.runs) > 1 and (
+                len(self.runs) > cap_n or sum(_run_nbytes(r) for r in self.runs) > cap_b
+            ):
+                old = self.runs.pop(0)
+                self._run_meta.pop(old.run_id, None)
+                if self.selected_run is old:
+                    self.selected_run = None
+
+    def _limit_uploads(self) -> None:
+        """Refuse oversized uploads while they arrive (viser buffers a whole upload in memory
+        before the button callback sees it). Uses viser's message hooks; without them the size
+        check after the upload still applies."""
+        try:
+            from viser import _messages
+
+            ws = self.server._websock_server
+            states = self.server.gui._current_file_upload_states
+        except Exception:
+            log.warning("upload size cap only applies after an upload completes")
+            return
+        cap = int(self.options.upload_cap_mb * 1e6)
+
+        def drop(client_id, transfer_uuid: str, name: str, size: float) -> None:
+            if states.pop(transfer_uuid, None) is None:
+                return
+            client = self.server.get_clients().get(client_id)
+            self.notify(
+                "Upload",
+                f"upload '{safe_upload_name(name)}' is {size / 1e6:.1f} MB, over the "
+                f"{self.options.upload_cap_mb:g} MB limit: decimate the mesh or start the "
+                "server with a larger --max-upload-mb",
+                error=True,
+                client=client,
+            )
+
+        def on_start(client_id, msg) -> None:
+            if int(msg.size_bytes) > cap:
+                drop(client_id, msg.transfer_uuid, msg.filename, msg.size_bytes)
+
+        def on_part(client_id, msg) -> None:
+            st = states.get(msg.transfer_uuid)
+            if st is not None and st.get("transferred_bytes", 0) > cap:
+                drop(client_id, msg.transfer_uuid, st.get("filename", ""), st["transferred_bytes"])
+
+        ws.register_handler(_messages.FileTransferStartUpload, on_start)
+        ws.register_handler(_messages.FileTransferPart, on_part)
+
+    def health(self) -> dict[str, Any]:
+        """What ``data_dir/status.json`` holds: worker liveness, current job, clients, runs."""
+        cur = self.worker.current()
+        with self._lock:
+            p = self.prepared
+            n_runs = len(self.runs)
+        return {
+            "time": time.time(),
+            "pid": os.getpid(),
+            "url": self.url,
+            "worker_alive": bool(self.worker.alive),
+            "job": None if cur is None else {"id": cur[0], "slot": cur[1], "title": cur[2]},
+            "clients": len(self.server.get_clients()),
+            "scene": None if p is None else str(p.scene.name),
+            "scene_ready": self._scene_ready.is_set(),
+            "runs": n_runs,
+        }
+
+    def _write_heartbeat(self) -> None:
+        write_atomic(self.data_dir / "status.json", json.dumps(self.health()).encode())
 
 
 # ===================================================================== module helpers =======
+def _run_nbytes(run: RunRecord) -> int:
+    """Approximate memory of a run's arrays (record + the core's PlanResult)."""
+    total = 0
+    for obj in (run, run.result):
+        if obj is None:
+            continue
+        for v in vars(obj).values() if hasattr(obj, "__dict__") else ():
+            if isinstance(v, np.ndarray):
+                total += v.nbytes
+            elif hasattr(v, "nbytes") and isinstance(getattr(v, "nbytes", None), int):
+                total += int(v.nbytes)
+    return total
+
+
 def _opt(a):
     return None if a is None else np.asarray(a)
 
