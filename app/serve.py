@@ -6,6 +6,8 @@ Run ``tsvec serve --help`` (or ``python -m app.serve --help``) for the options.
 from __future__ import annotations
 
 import argparse
+import datetime as _dt
+import json
 import logging
 import os
 import signal
@@ -48,7 +50,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--headless",
         action="store_true",
-        help="do not open a browser; log to stdout (for servers and containers)",
+        default=os.environ.get("TSVEC_HEADLESS", "") not in ("", "0", "false", "no"),
+        help="do not open a browser; log one key=value line per event to stdout (servers and "
+        "containers) [env TSVEC_HEADLESS=1]",
+    )
+    p.add_argument(
+        "--log-format",
+        choices=("text", "kv", "json"),
+        default=os.environ.get("TSVEC_LOG_FORMAT") or None,
+        help="log lines: 'kv' (ts=… level=… logger=… msg=\"…\" key=value…), 'json' (one JSON "
+        "object per line) or 'text' (default: kv with --headless, else text) "
+        "[env TSVEC_LOG_FORMAT]",
+    )
+    p.add_argument(
+        "--max-runs",
+        type=int,
+        default=int(os.environ.get("TSVEC_MAX_RUNS", "50")),
+        help="runs kept in memory and listed (older results stay on disk in DATA_DIR/results) "
+        "(default 50) [env TSVEC_MAX_RUNS]",
     )
     p.add_argument(
         "--scene",
@@ -76,8 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--max-upload-mb",
         type=float,
-        default=50.0,
-        help="largest mesh upload accepted, in MB (default 50)",
+        default=float(os.environ.get("TSVEC_MAX_UPLOAD_MB", "50")),
+        help="largest mesh upload accepted, in MB (default 50) [env TSVEC_MAX_UPLOAD_MB]",
     )
     p.add_argument(
         "--no-warmup",
@@ -88,13 +107,90 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _setup_logging(verbose: bool) -> None:
-    logging.basicConfig(
-        stream=sys.stdout,
-        level=logging.DEBUG if verbose else logging.INFO,
-        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
-        datefmt="%Y-%m-%dT%H:%M:%S",
-    )
+_RECORD_FIELDS = set(vars(logging.LogRecord("", 0, "", 0, "", (), None))) | {
+    "message",
+    "asctime",
+    "taskName",
+}
+
+
+def _extras(record: logging.LogRecord) -> dict:
+    """Fields passed with ``log.info(..., extra={...})`` (event=…, result_id=…)."""
+    return {k: v for k, v in vars(record).items() if k not in _RECORD_FIELDS}
+
+
+def _iso(t: float) -> str:
+    return _dt.datetime.fromtimestamp(t).astimezone().isoformat(timespec="milliseconds")
+
+
+def _kv_value(v) -> str:
+    s = str(v)
+    if s and all(c.isalnum() or c in "._-:/+@" for c in s):
+        return s
+    return json.dumps(s, ensure_ascii=False)
+
+
+class KeyValueFormatter(logging.Formatter):
+    """One line per event: ``ts=… level=info logger=tsvec.studio msg="…" key=value …``.
+
+    Values with spaces or quotes are JSON-quoted, so a line splits unambiguously on spaces
+    outside quotes; a traceback goes into one quoted ``exc=`` field (never extra lines).
+    """
+
+    def format(self, record: logging.LogRecord) -> str:
+        ts = _iso(record.created)
+        parts = [
+            f"ts={ts}",
+            f"level={record.levelname.lower()}",
+            f"logger={record.name}",
+            f"msg={json.dumps(record.getMessage(), ensure_ascii=False)}",
+        ]
+        parts += [f"{k}={_kv_value(v)}" for k, v in _extras(record).items()]
+        if record.exc_info:
+            parts.append(f"exc={json.dumps(self.formatException(record.exc_info))}")
+        return " ".join(parts)
+
+
+class JsonFormatter(logging.Formatter):
+    """One JSON object per line: ``{"ts", "level", "logger", "msg", …extras, "exc"?}``."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        doc = {
+            "ts": _iso(record.created),
+            "level": record.levelname.lower(),
+            "logger": record.name,
+            "msg": record.getMessage(),
+        }
+        doc.update({k: v if isinstance(v, int | float | bool) else str(v)
+                    for k, v in _extras(record).items()})  # fmt: skip
+        if record.exc_info:
+            doc["exc"] = self.formatException(record.exc_info)
+        return json.dumps(doc, ensure_ascii=False)
+
+
+class TextFormatter(logging.Formatter):
+    """``time level logger: message key=value…`` for a terminal."""
+
+    def __init__(self) -> None:
+        super().__init__("%(asctime)s %(levelname)-7s %(name)s: %(message)s", "%Y-%m-%dT%H:%M:%S")
+
+    def format(self, record: logging.LogRecord) -> str:
+        line = super().format(record)
+        ex = _extras(record)
+        return line + ("".join(f" {k}={_kv_value(v)}" for k, v in ex.items()) if ex else "")
+
+
+def _setup_logging(verbose: bool, fmt: str = "text") -> None:
+    handler = logging.StreamHandler(sys.stdout)
+    handler.setFormatter({"kv": KeyValueFormatter, "json": JsonFormatter}.get(fmt, TextFormatter)())
+    root = logging.getLogger()
+    for h in list(root.handlers):
+        root.removeHandler(h)
+    root.addHandler(handler)
+    root.setLevel(logging.DEBUG if verbose else logging.INFO)
+    # Third-party chatter (jax compilation cache, websockets handshakes) only when asked.
+    for noisy in ("jax", "websockets", "absl", "matplotlib", "trimesh"):
+        logging.getLogger(noisy).setLevel(logging.DEBUG if verbose else logging.WARNING)
 
 
 def _enable_jax_cache(data_dir: Path) -> None:
@@ -108,10 +204,27 @@ def _enable_jax_cache(data_dir: Path) -> None:
         logging.getLogger("tsvec.serve").warning("no JAX compilation cache: %s", e)
 
 
+def _make_studio(Studio, StudioOptions, data_dir: Path, args, scene_cfg, sdf_cfg):
+    return Studio(
+        StudioOptions(
+            data_dir=data_dir,
+            host=args.host,
+            port=args.port,
+            scene_config=scene_cfg,
+            sdf_config=sdf_cfg,
+            upload_cap_mb=args.max_upload_mb,
+            initial_scene=args.scene,
+            warmup=not args.no_warmup,
+            max_runs=args.max_runs,
+        )
+    )
+
+
 def serve_main(argv: list[str] | None = None) -> int:
     """Entry point of ``tsvec serve``; returns the process exit code."""
     args = build_parser().parse_args(argv)
-    _setup_logging(args.verbose)
+    log_format = args.log_format or ("kv" if args.headless else "text")
+    _setup_logging(args.verbose, log_format)
     log = logging.getLogger("tsvec.serve")
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     data_dir = Path(args.data_dir).expanduser().resolve()
@@ -120,11 +233,20 @@ def serve_main(argv: list[str] | None = None) -> int:
     except OSError as e:
         print(f"tsvec serve: cannot create --data-dir {data_dir}: {e}", file=sys.stderr)
         return 2
-    for name in ("port", "points", "eig", "sdf_steps"):
+    for name in ("port", "points", "eig", "sdf_steps", "max_runs"):
         v = getattr(args, name)
         if v is not None and v < (0 if name == "port" else 1):
             print(f"tsvec serve: --{name.replace('_', '-')} must be positive", file=sys.stderr)
             return 2
+    if args.port > 65535:
+        print("tsvec serve: --port must be at most 65535", file=sys.stderr)
+        return 2
+    if not (0 < args.max_upload_mb <= 4096):
+        print("tsvec serve: --max-upload-mb must be in (0, 4096]", file=sys.stderr)
+        return 2
+    if not args.host.strip():
+        print("tsvec serve: --host is empty", file=sys.stderr)
+        return 2
     _enable_jax_cache(data_dir)
 
     import dataclasses
@@ -142,20 +264,30 @@ def serve_main(argv: list[str] | None = None) -> int:
     if args.sdf_steps:
         sdf_cfg = dataclasses.replace(sdf_cfg, steps=args.sdf_steps)
 
-    studio = Studio(
-        StudioOptions(
-            data_dir=data_dir,
-            host=args.host,
-            port=args.port,
-            scene_config=scene_cfg,
-            sdf_config=sdf_cfg,
-            upload_cap_mb=args.max_upload_mb,
-            initial_scene=args.scene,
-            warmup=not args.no_warmup,
-        )
+    import contextlib
+    import io
+
+    # viser prints a banner box on start; structured logs keep stdout one line per event.
+    banner = io.StringIO()
+    quiet = contextlib.redirect_stdout(banner) if log_format != "text" else contextlib.nullcontext()
+    with quiet:
+        studio = _make_studio(Studio, StudioOptions, data_dir, args, scene_cfg, sdf_cfg)
+    if banner.getvalue().strip():
+        log.debug("viser banner: %s", " ".join(banner.getvalue().split()))
+    if log_format == "text":
+        print(f"tsvec studio running at {studio.url}  (data: {data_dir}; Ctrl+C stops)", flush=True)
+    log.info(
+        "listening",
+        extra={
+            "event": "listening",
+            "url": studio.url,
+            "host": args.host,
+            "port": studio.port,
+            "data_dir": str(data_dir),
+            "pid": os.getpid(),
+        },
     )
-    print(f"tsvec studio running at {studio.url}  (data: {data_dir}; Ctrl+C stops)", flush=True)
-    if args.host == "0.0.0.0":
+    if args.host in ("0.0.0.0", "::", ""):
         log.warning("listening on all interfaces: anyone who can reach this port can use it")
     if not args.headless:
         try:
@@ -179,7 +311,7 @@ def serve_main(argv: list[str] | None = None) -> int:
         while not stop.wait(0.5):
             pass
     finally:
-        log.info("shutting down")
+        log.info("shutting down", extra={"event": "shutdown"})
         studio.close()
     return 0
 

@@ -201,7 +201,9 @@ class Studio:
 
     def notify(self, title: str, body: str, *, error: bool = False, client=None) -> None:
         """Show a notification in one browser (``client``) or in all of them."""
-        (log.warning if error else log.info)("%s: %s", title, body)
+        (log.warning if error else log.info)(
+            "%s: %s", title, body, extra={"event": "notify", "error": bool(error)}
+        )
         clients = [client] if client is not None else list(self.server.get_clients().values())
         for c in clients:
             try:
@@ -979,6 +981,12 @@ class Studio:
                 ev.kind,
                 f" — {ev.message}" if ev.message else "",
                 ev.elapsed,
+                extra={
+                    "event": f"job_{ev.kind}",
+                    "job": ev.job_id,
+                    "slot": ev.slot,
+                    "elapsed_s": round(ev.elapsed, 3),
+                },
             )
         if ev.slot == "scene":
             if ev.kind == "progress" and isinstance(ev.payload, PreparedScene):
