@@ -51,11 +51,13 @@ def add_diagonal(band: jax.Array, mu: jax.Array) -> jax.Array:
 class BandFactor:
     """Block Cholesky factor of a pair-grouped block-tridiagonal matrix.
 
-    ``L`` (n, 12, 12) diagonal factors, ``C`` (n, 12, 12) sub-diagonal blocks (C[0] unused),
-    ``T`` (static) the original number of waypoints (padded to an even count).
+    ``L`` (n, 12, 12) diagonal factors, ``Linv`` their inverses (solves become small matmuls,
+    which XLA's CPU backend runs far faster than many tiny triangular solves), ``C`` (n, 12, 12)
+    sub-diagonal blocks (C[0] unused), ``T`` (static) the original number of waypoints.
     """
 
     L: jax.Array
+    Linv: jax.Array
     C: jax.Array
     T: jdc.Static[int]
 
@@ -103,7 +105,9 @@ def band_cholesky(band: jax.Array) -> BandFactor:
     _, (Ls, Cs) = jax.lax.scan(step, L0, (D[1:], E[:-1]))
     L = jnp.concatenate([L0[None], Ls], axis=0)
     C = jnp.concatenate([jnp.zeros_like(L0)[None], Cs], axis=0)
-    return BandFactor(L=L, C=C, T=T)
+    eye = jnp.broadcast_to(jnp.eye(12, dtype=L.dtype), L.shape)
+    Linv = jax.vmap(lambda a, b: jax.scipy.linalg.solve_triangular(a, b, lower=True))(L, eye)
+    return BandFactor(L=L, Linv=Linv, C=C, T=T)
 
 
 def band_solve(factor: BandFactor, b: jax.Array) -> jax.Array:
@@ -116,24 +120,23 @@ def band_solve(factor: BandFactor, b: jax.Array) -> jax.Array:
         b = jnp.concatenate([b, jnp.zeros((1, 6, m), b.dtype)], axis=0)
     n = b.shape[0] // 2
     bp = b.reshape(n, 12, m)
-    tri = jax.scipy.linalg.solve_triangular
 
     def fwd(y_prev, inp):
-        L_k, C_k, b_k = inp
-        y = tri(L_k, b_k - C_k @ y_prev, lower=True)
+        Li, C_k, b_k = inp
+        y = Li @ (b_k - C_k @ y_prev)
         return y, y
 
-    y0 = tri(factor.L[0], bp[0], lower=True)
-    _, ys = jax.lax.scan(fwd, y0, (factor.L[1:], factor.C[1:], bp[1:]))
+    y0 = factor.Linv[0] @ bp[0]
+    _, ys = jax.lax.scan(fwd, y0, (factor.Linv[1:], factor.C[1:], bp[1:]))
     y = jnp.concatenate([y0[None], ys], axis=0)
 
     def bwd(x_next, inp):
-        L_k, C_next, y_k = inp
-        x = tri(L_k.T, y_k - C_next.T @ x_next, lower=False)
+        Li, C_next, y_k = inp
+        x = Li.T @ (y_k - C_next.T @ x_next)
         return x, x
 
-    x_last = tri(factor.L[-1].T, y[-1], lower=False)
-    _, xs = jax.lax.scan(bwd, x_last, (factor.L[:-1], factor.C[1:], y[:-1]), reverse=True)
+    x_last = factor.Linv[-1].T @ y[-1]
+    _, xs = jax.lax.scan(bwd, x_last, (factor.Linv[:-1], factor.C[1:], y[:-1]), reverse=True)
     x = jnp.concatenate([xs, x_last[None]], axis=0).reshape(2 * n, 6, m)[:T]
     return x[..., 0] if squeeze else x
 

@@ -8,9 +8,13 @@ import jax.numpy as jnp
 from .. import _energy
 from .._problem import Problem
 
-# Particles are processed in groups of this size inside lax.map: the ergodic Jacobian gathers a
-# (T, K, S) slab of the basis per trajectory, which for 100 particles at once would need ~1.4 GB.
-MAP_BATCH = 8
+# Particles are processed one after the other inside lax.map (batch_size=None): the ergodic
+# Jacobian gathers a (T, K, S) slab of the basis per trajectory (14 MB at T=200, K=60, S=300);
+# vmapping even 4–8 trajectories at once was measured 2–4× slower on this CPU (cache misses),
+# and all of them at once would need ~1.4 GB at N = 100.
+MAP_BATCH = None
+# The per-particle Stein solves are small enough that groups of 4 run fastest (measured).
+STEIN_BATCH = 4
 
 
 def batched_energy(problem: Problem, Xs: jax.Array) -> jax.Array:

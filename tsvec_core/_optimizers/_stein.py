@@ -38,7 +38,7 @@ import jax_dataclasses as jdc
 
 from .. import _energy, _lie, _linalg
 from .._problem import Problem
-from ._common import MAP_BATCH, batched_energy, batched_linearize, run_chunk
+from ._common import STEIN_BATCH, batched_energy, batched_linearize, run_chunk
 
 
 @jdc.pytree_dataclass
@@ -132,7 +132,7 @@ def stein_update(
             return jnp.linalg.solve(S, phi.reshape(-1)).reshape(T, 6)
         return _structured_solve(params, band_all, U_all[j], phi, g_hat, k)
 
-    return jax.lax.map(per_particle, jnp.arange(N), batch_size=MAP_BATCH)
+    return jax.lax.map(per_particle, jnp.arange(N), batch_size=STEIN_BATCH)
 
 
 def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
