@@ -1,0 +1,279 @@
+"""The studio's Robot tab without a browser: a real viser server on a free loopback port, the
+tab built by ``add_robot_tab`` inside a real tab container, driven through its button callbacks.
+
+The studio is a minimal stand-in (what docs/app.md says the hook may use: ``server``,
+``prepared.scene``, ``selected_run``, ``notify``, ``on_run_selected``) holding the pot scene and
+a synthetic planned stroke on its robot-facing side, so no planner or SDF runs here.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import trimesh
+import viser
+
+from app.robot import load_joint_csv, load_joint_json
+from app.robot._model import _mat_to_quat, _quat_to_mat
+from app.robot.studio_tab import RobotTab, add_robot_tab, index_ranges, placement_params
+from tsvec_core._trajectory_io import mesh_to_object
+
+POT_R, POT_H = 0.11, 0.161
+T = 60
+
+
+def _pot_mesh() -> trimesh.Trimesh:
+    m = trimesh.creation.cylinder(radius=POT_R, height=POT_H, sections=96)
+    m.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))
+    return m  # axis +y, centred, metres
+
+
+def _stroke_mesh_rows(n: int = T) -> np.ndarray:
+    """An S-stroke on the pot's −x side (faces the robot at the default placement): planner rows
+    ``[x,y,z,qw,qx,qy,qz]`` in the mesh frame (m), z = outward normal."""
+    u = np.linspace(0.0, 1.0, n)
+    phi = np.pi + 0.04 * np.sin(2 * np.pi * u) / POT_R
+    h = 0.05 * (2 * u - 1)
+    p = np.stack([POT_R * np.cos(phi), h, POT_R * np.sin(phi)], 1)
+    nrm = np.stack([np.cos(phi), np.zeros(n), np.sin(phi)], 1)
+    x = np.tile([0.0, 1.0, 0.0], (n, 1))
+    R = np.stack([x, np.cross(nrm, x), nrm], -1)
+    return np.concatenate([p, _mat_to_quat(R)], 1)
+
+
+class FakeClient:
+    def __init__(self):
+        self.files: list[tuple[str, bytes, bool]] = []
+        self.camera = SimpleNamespace(up_direction=None, position=None, look_at=None)
+
+    def send_file_download(self, name, data, save_immediately=False):
+        self.files.append((name, data, save_immediately))
+
+
+class MiniStudio:
+    """What the hook may use of app.studio.server.Studio."""
+
+    def __init__(self, server, mesh_m: trimesh.Trimesh, rows: np.ndarray, units: str = "m"):
+        self.server = server
+        lo, hi = mesh_m.bounds
+        offset, scale = lo.copy(), float(np.max(hi - lo))
+        mesh_obj = trimesh.Trimesh((mesh_m.vertices - offset) / scale, mesh_m.faces, process=False)
+        pts = np.asarray(mesh_m.sample(500, seed=0))
+        scene = SimpleNamespace(
+            name="pot", units=units, offset=offset, scale=scale, mesh=mesh_obj,
+            points=(pts - offset) / scale,
+        )  # fmt: skip
+        self.prepared = SimpleNamespace(generation=1, scene=scene)
+        self.selected_run = SimpleNamespace(
+            best_poses=mesh_to_object(rows, offset, scale), generation=1, label="#1 fake", run_id=1
+        )
+        self.notes: list[tuple[str, str, bool]] = []
+        self._cbs = []
+
+    def notify(self, title, body, *, error=False, client=None):
+        self.notes.append((title, body, error))
+
+    def on_run_selected(self, cb):
+        self._cbs.append(cb)
+
+
+def _click(button, client=None):
+    """What viser does on a click: call the registered callbacks with an event."""
+    for cb in list(button._impl.update_cb):
+        cb(SimpleNamespace(client=client, client_id=None, target=button))
+
+
+@pytest.fixture(scope="module")
+def env():
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    studio = MiniStudio(server, _pot_mesh(), _stroke_mesh_rows())
+    with server.gui.add_tab_group().add_tab("Robot", viser.Icon.ROBOT) as tab:
+        rt = add_robot_tab(tab, studio)
+    yield studio, rt
+    rt.close()
+    server.stop()
+
+
+def _wait_idle(rt: RobotTab, timeout=60.0):
+    t0 = time.monotonic()
+    while rt.busy():
+        assert time.monotonic() - t0 < timeout, "robot job did not finish"
+        time.sleep(0.02)
+
+
+def test_tab_draws_robot_object_and_default_placement(env):
+    studio, rt = env
+    assert isinstance(rt, RobotTab)
+    assert set(rt.arm) == {f"link{i}" for i in range(8)} | {"pen"}
+    assert all(name.startswith("/robot/arm/") for name in (h.name for h in rt.arm.values()))
+    # default placement: bbox centre 0.5 m in front, bottom at 0.45 m, upright
+    pl = rt.placement()
+    x, y, z, yaw = placement_params(pl, rt._obj.bounds, "+y")
+    np.testing.assert_allclose([x, y, z, yaw], [0.5, 0.0, 0.45, 0.0], atol=1e-9)
+    np.testing.assert_allclose(pl.rotation @ [0, 1, 0], [0, 0, 1], atol=1e-12)
+    assert pl.scale == 1.0  # units "m"
+    # the planned path is drawn on the pot's near side, in the base frame
+    names = set(studio.server.scene._handle_from_node_name)
+    assert {"/robot", "/robot/object", "/robot/object/mesh", "/robot/path", "/robot/gizmo"} <= names
+    # the robot root frame is beside the studio's unit cube (x < -1 with up +y)
+    assert rt._root.position[0] < -1.0
+
+
+def test_solve_ik_via_button_replay_and_download(env, tmp_path):
+    studio, rt = env
+    rt.reset_placement()
+    _click(rt._solve_btn)
+    _wait_idle(rt)
+    rep = rt.replay
+    assert rep is not None, studio.notes
+    res = rep.result
+    assert res.q.shape == (T, 7)
+    assert res.reachable, res.summary()
+    assert res.position_error_mm.max() < 1.0 and res.orientation_error_deg.max() < 1.0
+    # the tip trace follows the planned path within 1 mm (base frame)
+    targets = rt.placement().to_base(_stroke_mesh_rows()[:, :3])
+    assert np.linalg.norm(res.tip_positions - targets, axis=1).max() < 1e-3
+    assert "position error max / mean" in rt._errors_md.content
+    assert "✅" in rt._errors_md.content
+    # scrubbing moves the drawn links to the forward-kinematics poses of that waypoint
+    k = T // 2
+    rt._scrub.value = k  # what a drag of the slider does (fires on_update)
+    assert rt.frame == k
+    i7 = rep.body_names.index("link7")
+    np.testing.assert_allclose(rt.arm["link7"].position, rep.body_xyz[k, i7], atol=1e-6)
+    np.testing.assert_allclose(rt.arm["link7"].wxyz, rep.body_wxyz[k, i7], atol=1e-6)
+    # the pen tip of the drawn pen body sits on the path point
+    wxyz, xyz = rt.arm["pen"].wxyz, rt.arm["pen"].position
+    tip_local = np.array([0, 0, dict(rt._draw_model._cache["visuals"])["pen"].vertices[:, 2].max()])
+    tip = _quat_to_mat(np.asarray(wxyz)) @ tip_local + np.asarray(xyz)
+    assert np.linalg.norm(tip - targets[k]) < 1e-3
+    # Play advances frames in the player thread; Pause stops
+    rt._speed.value = 10.0
+    rt._scrub.value = 0
+    _click(rt._play_btn)
+    t0 = time.monotonic()
+    while rt.frame == 0 and time.monotonic() - t0 < 5:
+        time.sleep(0.02)
+    assert rt.frame > 0 and rt.playing
+    _click(rt._pause_btn)
+    assert not rt.playing
+    # "Download joint trajectory": JSON and CSV, loadable by app.robot's validating loaders
+    client = FakeClient()
+    for fmt in ("json", "csv"):
+        rt._fmt_dd.value = fmt
+        _click(rt._download_btn, client)
+    assert [f[2] for f in client.files] == [True, True]
+    (tmp_path / "j.json").write_bytes(client.files[0][1])
+    (tmp_path / "j.csv").write_bytes(client.files[1][1])
+    doc = json.loads(client.files[0][1])
+    assert client.files[0][0].endswith(".json") and doc["pen_length_m"] == pytest.approx(0.1)
+    for jt in (load_joint_json(tmp_path / "j.json"), load_joint_csv(tmp_path / "j.csv")):
+        np.testing.assert_array_equal(jt.q, res.q)
+        np.testing.assert_array_equal(jt.t, res.t)
+        assert len(jt.joint_names) == 7
+
+
+def test_unreachable_placement_reported(env):
+    studio, rt = env
+    rt.set_placement(3.0, 0.0, 0.45, 0.0)  # 3 m in front: out of reach
+    assert "Placement changed" in rt._errors_md.content  # the old solve is marked stale
+    _click(rt._check_btn)
+    _wait_idle(rt)
+    rep = rt.report
+    assert rep is not None and not rep.reachable
+    assert len(rep.failing_waypoints) == T
+    md = rt._report_md.content
+    assert "not reachable" in md and f"{T} of {T} waypoints unreachable" in md
+    assert f"0–{T - 1}" in md  # the unreachable waypoints are named
+    assert "/robot/bad" in studio.server.scene._handle_from_node_name
+
+
+def test_suggest_placement_runs_in_background(env):
+    studio, rt = env
+    rt.set_placement(0.95, 0.0, 0.45, 0.0)  # too far; a small move fixes it
+    rt.suggest_budget_s = 30.0
+    t0 = time.monotonic()
+    _click(rt._suggest_btn)
+    assert time.monotonic() - t0 < 0.5  # the callback returns at once
+    assert rt.busy()
+    # a second job while one runs is refused with a notification, not an exception
+    n = len(studio.notes)
+    _click(rt._solve_btn)
+    assert any("still running" in b and e for _, b, e in studio.notes[n:])
+    _wait_idle(rt, 60)
+    assert rt.report is not None and rt.report.reachable, rt._report_md.content
+    moved = [float(h.value) for h in (rt._x, rt._y, rt._z, rt._yaw)]
+    assert not np.allclose(moved, [0.95, 0.0, 0.45, 0.0])  # the suggestion was applied
+    # ... and the widgets now describe the reachable placement that was found
+    np.testing.assert_allclose(
+        rt.placement().T_base_object, rt.report.placement.T_base_object, atol=1e-6
+    )
+    assert "applied" in rt._report_md.content
+
+
+def test_errors_become_notifications(env):
+    studio, rt = env
+    run = studio.selected_run
+    try:
+        studio.selected_run = None
+        n = len(studio.notes)
+        _click(rt._solve_btn)
+        assert any(t == "Solve IK" and e and "no run" in b for t, b, e in studio.notes[n:])
+    finally:
+        studio.selected_run = run
+    n = len(studio.notes)
+    rt._pen_num.value = 0.9  # outside (0.02, 0.5]
+    try:
+        _click(rt._solve_btn)
+    finally:
+        rt._pen_num.value = 0.10
+    assert any("Pen length" in b and e for _, b, e in studio.notes[n:])
+    assert not rt.busy()
+
+
+def test_unitless_scene_needs_size(tmp_path):
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        mesh = _pot_mesh()
+        mesh.apply_scale(10.0)  # a "unitless" pot 2.2 long
+        rows = _stroke_mesh_rows(10)
+        rows[:, :3] *= 10.0
+        studio = MiniStudio(server, mesh, rows, units="unitless")
+        with server.gui.add_tab_group().add_tab("Robot") as tab:
+            rt = add_robot_tab(tab, studio)
+        try:
+            assert rt._size_num.visible
+            rt._size_num.value = 0.22  # the user says: 22 cm along the longest side
+            assert rt.scale() == pytest.approx(0.22 / 2.2)
+            pl = rt.placement()
+            ext = np.ptp(pl.to_base(np.asarray(mesh.vertices)), axis=0)
+            assert max(ext) == pytest.approx(0.22, rel=1e-9)
+        finally:
+            rt.close()
+    finally:
+        server.stop()
+
+
+def test_index_ranges():
+    assert index_ranges(np.array([0, 1, 2, 5, 7, 8])) == "0–2, 5, 7–8"
+    assert index_ranges(np.array([], int)) == "none"
+
+
+def test_real_studio_builds_the_robot_tab(tmp_path):
+    """The real Studio finds the hook and builds the tab (no scene: fast)."""
+    from app.studio.server import Studio, StudioOptions
+
+    s = Studio(StudioOptions(data_dir=tmp_path, port=0, initial_scene="", warmup=False))
+    try:
+        assert isinstance(s._robot_tab, RobotTab)
+        assert "link7" in s._robot_tab.arm
+        n = len(threading.enumerate())
+        assert n > 0
+    finally:
+        s._robot_tab.close()
+        s.close()
