@@ -112,8 +112,6 @@ def plan_main(argv: Sequence[str] | None = None) -> int:
                 raise TsvecInputError(f"--weights: {exc}") from exc
         if args.out and os.path.splitext(args.out)[1].lower() not in (".json", ".csv", ".npz"):
             raise TsvecInputError(f"--out {args.out}: use a .json, .csv or .npz file name")
-        if args.data_dir:
-            os.environ["TSVEC_DATA_DIR"] = args.data_dir
         scene = resolve_scene(
             args.scene,
             mesh=args.mesh,

@@ -9,8 +9,10 @@ a benchmark scene in the data directory (``--data-dir``, ``$TSVEC_DATA_DIR`` or
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
+from static_meshes import MESH_DIR as STATIC_MESHES  # noqa: E402
 from tsvec_core import (
     BENCHMARK_SCENES,
     Problem,
@@ -30,8 +32,6 @@ from tsvec_core import (
     train_sdf,
 )
 
-STATIC_MESHES = Path(__file__).resolve().parents[1] / "static_meshes"
-
 
 def builtin_meshes() -> dict[str, dict]:
     """name -> entry of ``static_meshes/index.json`` (file, units, description, licence)."""
@@ -39,6 +39,28 @@ def builtin_meshes() -> dict[str, dict]:
     if not index.is_file():
         return {}
     return {m["name"]: m for m in json.loads(index.read_text())["meshes"]}
+
+
+def use_data_dir(data_dir: str | os.PathLike | None) -> Path | None:
+    """Point the core at a data directory; returns the benchmark-scene folder used.
+
+    Accepts both layouts: a folder of scenes (``<dir>/<scene>/<scene>_colored.ply``, like
+    ``../shared/benchmark_scenes``) or the one ``tsvec data fetch`` writes
+    (``<dir>/benchmark_scenes`` and ``<dir>/meshes``). Sets ``TSVEC_DATA_DIR`` (and
+    ``TSVEC_MESH_DIR`` when a ``meshes`` folder is there) for this process.
+    """
+    if data_dir is None:
+        return None
+    d = Path(data_dir).expanduser()
+    if not d.is_dir():
+        raise TsvecInputError(f"--data-dir {d}: no such directory")
+    scenes = d / "benchmark_scenes" if (d / "benchmark_scenes").is_dir() else d
+    os.environ["TSVEC_DATA_DIR"] = str(scenes)
+    for meshes in (d / "meshes", scenes.parent / "meshes"):
+        if meshes.is_dir():
+            os.environ["TSVEC_MESH_DIR"] = str(meshes)
+            break
+    return scenes
 
 
 def resolve_scene(
@@ -60,7 +82,8 @@ def resolve_scene(
     if path.suffix and path.exists():
         scene = _scene_from_path(path, mesh=mesh, units=units, config=config, cache_dir=cache_dir)
     elif spec in BENCHMARK_SCENES:
-        scene = load_benchmark_scene(spec, data_dir=data_dir, config=config, cache_dir=cache_dir)
+        scenes_dir = use_data_dir(data_dir)
+        scene = load_benchmark_scene(spec, data_dir=scenes_dir, config=config, cache_dir=cache_dir)
     elif spec in builtin_meshes():
         entry = builtin_meshes()[spec]
         m, _ = load_any(STATIC_MESHES / entry["file"])
@@ -133,4 +156,11 @@ def scene_problem(
     return problem, sdf, report
 
 
-__all__ = ["builtin_meshes", "resolve_scene", "scene_problem", "scene_sdf", "prepare_scene"]
+__all__ = [
+    "builtin_meshes",
+    "prepare_scene",
+    "resolve_scene",
+    "scene_problem",
+    "scene_sdf",
+    "use_data_dir",
+]

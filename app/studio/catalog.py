@@ -24,7 +24,8 @@ from tsvec_core._errors import TsvecInputError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 # ``$TSVEC_STATIC_MESHES`` points the studio at another folder of meshes with an index.json.
-STATIC_MESH_DIR = Path(os.environ.get("TSVEC_STATIC_MESHES") or REPO_ROOT / "static_meshes")
+from static_meshes import MESH_DIR as STATIC_MESH_DIR  # noqa: E402  (honours $TSVEC_STATIC_MESHES)
+
 MESH_EXTENSIONS = (".obj", ".ply", ".stl", ".off", ".glb")
 DEFAULT_UPLOAD_CAP_MB = 50.0
 UNITS = ("m", "mm", "unitless")  # what tsvec_core's Scene accepts
