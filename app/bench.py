@@ -1,0 +1,777 @@
+"""``tsvec bench``: the paper's benchmark (Table I) on this machine, with tables, plots and files.
+
+Usage::
+
+    tsvec bench [--profile quick|paper|smoke] [--scenes S ...] [--methods M ...] [--seeds N]
+                [--data-dir DIR] [--out DIR] [--resume] [--steps T] [--particles N]
+
+Every (scene, method, seed) run plans with :func:`tsvec_core.plan` from the straight-line
+initialisation between the two farthest ROI points; all methods share the seeds. Seeds only enter
+through the initial noise of the particle methods: ``gn``, ``lbfgs`` and ``ipopt`` start from the
+noise-free line (as in the paper) and are deterministic, so they run once per scene and their one
+row stands for every seed (CSV column ``deterministic``).
+
+Profiles (every choice is documented in docs/benchmark.md):
+
+* ``paper``: the paper's settings — T = 200, weights 5/3/3/0.1, 300 eigenpairs, K = 60,
+  100 particles, TSVEC 1000 iterations step 0.1, SE 9999 iterations step 0.02, kernel length 0.05
+  (torus 0.1), 10 seeds, GN/Batch GN stopping at a relative decrease of 1e-4, IPOPT 1000
+  iterations / 600 s.
+* ``quick``: what fits ≤ 20 minutes for six scenes × six methods on a 2-core CPU (see
+  :data:`PROFILES`): same problem (T = 200, all weights, 300 modes, K = 60), fewer particles,
+  iterations and seeds, IPOPT with a time cap.
+* ``smoke``: tiny problems for the test suite (schema only, numbers meaningless).
+
+Outputs in ``--out`` (default ``bench_out/<profile>``):
+
+* ``runs/<scene>__<method>__s<seed>.json``: one record per run (settings, energies, metrics,
+  timings, status) and ``histories/…npz`` (V per iteration and wall time, best and all particles);
+* ``trajectories/<scene>__<method>__s<seed>.json``: the best trajectory (tsvec trajectory file);
+* ``results.csv``: one row per run; ``table.md``: Table I layout (mean over seeds ± std) with the
+  coverage figures and the paper's values; ``summary.json``: machine, load, profile;
+* ``plots/bench_<scene>_convergence.png`` (V vs iteration and vs wall time) and
+  ``plots/bench_<scene>_trajectories.png`` (best trajectory of each method on the cloud).
+
+``--resume`` keeps finished runs found in ``--out`` and only runs the missing ones, so a profile
+can be run in pieces (e.g. one scene at a time); the tables are always rebuilt from all records.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import datetime as _dt
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+BENCH_SCENES = ("mustardbottle", "pig", "spot", "bunny", "hand", "torus")
+#: Table I order: single-trajectory group, then the particle group.
+METHOD_ORDER = ("lbfgs", "ipopt", "gn", "se", "batch-gn", "tsvec")
+SINGLE = ("lbfgs", "ipopt", "gn")
+TERMS = ("V_s", "V_a", "V_f", "V_e", "V")
+COVERAGE = (
+    "roi_covered_fraction",
+    "time_over_roi_fraction",
+    "sdf_abs_mean",
+    "align_deg_mean",
+    "path_length",
+)
+METHOD_LABEL = {
+    "lbfgs": "LBFGS",
+    "ipopt": "IPOPT",
+    "gn": "GN",
+    "se": "SE",
+    "batch-gn": "Batch GN",
+    "tsvec": "TSVEC",
+}
+SCENE_LABEL = {
+    "mustardbottle": "Must",
+    "pig": "Pig",
+    "spot": "Spot",
+    "bunny": "Bunny",
+    "hand": "Hand",
+    "torus": "Torus",
+    "cylinder": "Pot",
+}
+
+#: The paper's Table I (tsvec_paper.tex, tab:method_comparison): (V_s, V_a, V_f, V_e, V, iter, s).
+#: ``None`` = the paper's dash (method failure).
+PAPER_TABLE: dict[str, dict[str, tuple | None]] = {
+    "mustardbottle": {
+        "lbfgs": (2.26e-2, 7.02e-4, 2.31e-4, 1.87e-1, 2.10e-1, 153, 3.16),
+        "ipopt": (1.67e-2, 9.48e-3, 1.06e-3, 1.07e-1, 1.34e-1, 1000, 600),
+        "gn": (7.84e-3, 1.67e-3, 9.82e-4, 1.41e-1, 1.51e-1, 58, 0.392),
+        "se": (1.37e-1, 2.23e0, 2.98e-2, 3.86e-1, 2.79e0, 9999, 220),
+        "batch-gn": (6.32e-3, 1.81e-3, 8.84e-4, 1.24e-1, 1.33e-1, 116, 12.1),
+        "tsvec": (1.78e-3, 1.98e-4, 2.12e-4, 8.88e-2, 9.10e-2, 1000, 138),
+    },
+    "pig": {
+        "lbfgs": None,
+        "ipopt": (3.37e-3, 4.87e-3, 1.62e-4, 3.95e-1, 4.03e-1, 499, 128),
+        "gn": (3.29e-3, 6.28e-4, 4.57e-5, 2.97e-2, 3.37e-2, 52, 0.441),
+        "se": (1.47e-2, 1.63e-1, 6.35e-3, 6.18e-1, 8.02e-1, 9999, 249),
+        "batch-gn": (2.69e-3, 3.97e-4, 4.51e-5, 2.68e-2, 2.99e-2, 123, 14.0),
+        "tsvec": (1.16e-3, 1.33e-4, 7.68e-6, 9.42e-3, 1.07e-2, 1000, 145),
+    },
+    "spot": {
+        "lbfgs": (1.97e-2, 3.32e-2, 5.44e-3, 5.11e-1, 5.69e-1, 137, 9.58),
+        "ipopt": (5.20e-3, 6.94e-3, 4.28e-4, 3.16e-1, 3.28e-1, 1000, 290),
+        "gn": (2.04e-3, 7.91e-4, 4.02e-5, 1.87e-1, 1.90e-1, 40, 0.359),
+        "se": (1.22e-1, 8.45e-1, 9.57e-3, 1.28e0, 2.26e0, 9999, 244),
+        "batch-gn": (1.58e-3, 3.84e-4, 2.29e-5, 1.79e-2, 1.99e-2, 119, 13.6),
+        "tsvec": (1.17e-3, 2.54e-4, 9.04e-6, 6.86e-3, 8.29e-3, 1000, 144),
+    },
+    "bunny": {
+        "lbfgs": (7.21e-3, 6.24e-3, 7.15e-4, 1.34e-1, 1.48e-1, 262, 3.88),
+        "ipopt": (5.42e-3, 4.50e-3, 5.15e-4, 1.16e-1, 1.26e-1, 199, 38.8),
+        "gn": (5.56e-3, 2.69e-3, 3.73e-4, 7.74e-2, 8.60e-2, 36, 0.317),
+        "se": (2.06e-2, 8.98e-2, 4.44e-3, 2.44e-1, 3.59e-1, 9999, 224),
+        "batch-gn": (4.44e-3, 2.00e-3, 2.61e-4, 3.65e-2, 4.32e-2, 107, 11.5),
+        "tsvec": (3.81e-3, 1.59e-3, 2.19e-4, 1.78e-2, 2.34e-2, 1000, 138),
+    },
+    "hand": {
+        "lbfgs": (7.34e-3, 5.10e-3, 1.38e-3, 5.22e-1, 5.36e-1, 70, 3.04),
+        "ipopt": (3.61e-3, 2.16e-3, 2.88e-4, 3.07e-1, 3.13e-1, 256, 61.3),
+        "gn": (1.01e-2, 2.29e-3, 3.12e-3, 1.50e-1, 1.66e-1, 49, 0.412),
+        "se": (2.39e-2, 1.86e-2, 2.04e-3, 6.79e-1, 7.24e-1, 9999, 230),
+        "batch-gn": (6.76e-3, 1.51e-3, 5.08e-4, 9.97e-2, 1.08e-1, 150, 16.3),
+        "tsvec": (4.49e-3, 6.81e-4, 2.83e-4, 6.83e-2, 7.38e-2, 1000, 139),
+    },
+    "torus": {
+        "lbfgs": (3.71e-2, 1.95e-2, 1.98e-3, 7.41e-1, 8.00e-1, 114, 9.47),
+        "ipopt": (9.31e-3, 1.26e-2, 1.03e-3, 6.39e-1, 6.62e-1, 1000, 274),
+        "gn": (3.66e-3, 5.56e-4, 9.50e-5, 1.78e-1, 1.83e-1, 60, 0.525),
+        "se": (5.87e-2, 4.44e-1, 1.72e-2, 9.16e-1, 1.44e0, 9999, 254),
+        "batch-gn": (3.09e-3, 4.58e-4, 5.51e-5, 8.74e-2, 9.10e-2, 294, 32.6),
+        "tsvec": (2.99e-3, 6.88e-4, 2.63e-4, 5.68e-2, 6.08e-2, 1000, 140),
+    },
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Profile:
+    """Benchmark settings shared by all scenes.
+
+    Attributes:
+        steps: horizon T. seeds: default number of seeds.
+        methods: per-method overrides of :meth:`tsvec_core.PlanConfig.paper`.
+        kernel_length / torus_kernel_length: the paper's l (torus needs more exploration).
+        scene_config / sdf_config: keyword arguments of SceneConfig / SdfConfig ({} = defaults).
+        builtin_scenes: default scene list.
+        estimate_s: rough seconds per run and method (ETA before anything was measured).
+    """
+
+    name: str
+    steps: int
+    seeds: int
+    methods: dict[str, dict[str, Any]]
+    kernel_length: float = 0.05
+    torus_kernel_length: float = 0.1
+    scene_config: dict[str, Any] = dataclasses.field(default_factory=dict)
+    sdf_config: dict[str, Any] = dataclasses.field(default_factory=dict)
+    scenes: tuple[str, ...] = BENCH_SCENES
+    estimate_s: dict[str, float] = dataclasses.field(default_factory=dict)
+
+
+PROFILES: dict[str, Profile] = {
+    "paper": Profile(
+        name="paper",
+        steps=200,
+        seeds=10,
+        methods={m: {} for m in METHOD_ORDER},
+        estimate_s={
+            "lbfgs": 60,
+            "ipopt": 600,
+            "gn": 20,
+            "se": 3000,
+            "batch-gn": 900,
+            "tsvec": 3000,
+        },
+    ),
+    # The quick profile keeps the paper's weights, modes, K, kernel, step sizes and footprint and
+    # cuts what multiplies the cost (measured on the shared 2-core CPU, docs/benchmark.md):
+    # T = 100 instead of 200, N = 4 particles, TSVEC 60 iterations, SE 10x TSVEC (the paper's
+    # ratio), GN / Batch GN capped at 100 iterations (they stop at the paper's 1e-4 rule first),
+    # IPOPT with the limited-memory Hessian and a 20 s cap, one seed.
+    "quick": Profile(
+        name="quick",
+        steps=100,
+        seeds=1,
+        methods={
+            "lbfgs": dict(iters=300),
+            "ipopt": dict(iters=200, time_limit=20.0, ipopt_hessian="limited-memory"),
+            "gn": dict(iters=100),
+            "se": dict(n_particles=4, iters=600),
+            "batch-gn": dict(n_particles=4, iters=100),
+            "tsvec": dict(n_particles=4, iters=60),
+        },
+        estimate_s={"lbfgs": 20, "ipopt": 25, "gn": 25, "se": 90, "batch-gn": 50, "tsvec": 45},
+    ),
+    # Test-suite profile: tiny scenes (built-in meshes), short horizon, few iterations.
+    "smoke": Profile(
+        name="smoke",
+        steps=24,
+        seeds=1,
+        methods={
+            "lbfgs": dict(iters=20),
+            "ipopt": dict(iters=10, time_limit=10.0),
+            "gn": dict(iters=5),
+            "se": dict(n_particles=3, iters=5),
+            "batch-gn": dict(n_particles=3, iters=5),
+            "tsvec": dict(n_particles=3, iters=5),
+        },
+        scene_config=dict(n_points=1500, n_eig=30, knn_k=16),
+        sdf_config=dict(width=32, depth=2, steps=100, batch=256, n_train_points=4000, chunk=50),
+        scenes=("torus", "pot"),
+        estimate_s={m: 2.0 for m in METHOD_ORDER},
+    ),
+}
+
+
+# --------------------------------------------------------------------------- run records
+
+
+def run_key(scene: str, method: str, seed: int) -> str:
+    return f"{scene}__{method}__s{seed}"
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _record(scene_name, method, seed, res, problem_info, deterministic) -> dict[str, Any]:
+    b = int(res.best_index)
+    rec: dict[str, Any] = {
+        "scene": scene_name,
+        "method": method,
+        "seed": int(seed),
+        "deterministic": bool(deterministic),
+        "status": res.status,
+        "iterations": int(res.iterations),
+        "time_s": float(res.wall_time),
+        "n_particles": int(res.config.n_particles),
+        "best_index": b,
+        "V_mean_particles": float(np.mean(res.V)),
+    }
+    for t in TERMS:
+        rec[t] = float(res.terms[t][b])
+    for c in COVERAGE + ("sdf_abs_max", "align_deg_max", "footprint_radius"):
+        rec[c] = float(res.metrics[c])
+    rec["units"] = res.metrics.get("units", "unitless")
+    rec["failed"] = bool(res.status == "diverged" or not np.isfinite(rec["V"]))
+    rec["config"] = res.config.to_dict()
+    rec.update(problem_info)
+    return rec
+
+
+CSV_FIELDS = (
+    "scene",
+    "method",
+    "seed",
+    "deterministic",
+    "status",
+    "failed",
+    *TERMS,
+    "iterations",
+    "time_s",
+    "n_particles",
+    "V_mean_particles",
+    *COVERAGE,
+    "sdf_abs_max",
+    "align_deg_max",
+    "footprint_radius",
+    "units",
+    "n_points",
+    "n_eig",
+    "steps",
+    "kernel_length",
+    "step",
+    "compile_s",
+)
+
+
+# --------------------------------------------------------------------------- progress
+
+
+class Progress:
+    """One status line per chunk on stderr: which run, its iteration and V, and the ETA.
+
+    The ETA sums, over the runs still to do, the mean measured wall time of finished runs of the
+    same method (the profile's estimate until one has finished), minus the elapsed part of the
+    current run.
+    """
+
+    def __init__(self, plan_list: list[tuple[str, str, int]], estimate: dict[str, float], stream):
+        self.todo = list(plan_list)
+        self.estimate = dict(estimate)
+        self.measured: dict[str, list[float]] = {}
+        self.stream = stream
+        self.t0 = time.perf_counter()
+        self.done = 0
+        self.current: tuple[str, str, int] | None = None
+        self.run_t0 = 0.0
+        self._last = 0.0
+
+    def _cost(self, method: str) -> float:
+        m = self.measured.get(method)
+        return float(np.mean(m)) if m else float(self.estimate.get(method, 30.0))
+
+    def eta(self) -> float:
+        rest = sum(self._cost(m) for (_, m, _) in self.todo)
+        if self.current is not None:
+            rest += max(self._cost(self.current[1]) - (time.perf_counter() - self.run_t0), 0.0)
+        return rest
+
+    def start(self, key: tuple[str, str, int]) -> None:
+        self.current = key
+        if key in self.todo:
+            self.todo.remove(key)
+        self.run_t0 = time.perf_counter()
+        self._print(f"start {key[0]} {key[1]} seed {key[2]}", force=True)
+
+    def update(self, snap) -> None:
+        V = float(np.min(snap.V))
+        self._print(f"{snap.iteration}/{snap.total} it, V={V:.4g}")
+
+    def finish(self, seconds: float, V: float, status: str) -> None:
+        assert self.current is not None
+        self.measured.setdefault(self.current[1], []).append(seconds)
+        self.done += 1
+        self._print(f"done in {seconds:.1f} s, V={V:.4g} ({status})", force=True)
+        self.current = None
+
+    def skip(self, key: tuple[str, str, int]) -> None:
+        if key in self.todo:
+            self.todo.remove(key)
+
+    def _print(self, msg: str, force: bool = False) -> None:
+        now = time.perf_counter()
+        if not force and now - self._last < 2.0:
+            return
+        self._last = now
+        total = self.done + len(self.todo) + (self.current is not None)
+        cur = self.current
+        head = f"[{self.done + (cur is not None)}/{total}]"
+        if cur is not None:
+            head += f" {cur[0]} {cur[1]} s{cur[2]}"
+        el = now - self.t0
+        self.stream.write(f"{head}: {msg} | elapsed {_fmt_s(el)}, ETA {_fmt_s(self.eta())}\n")
+        self.stream.flush()
+
+
+def _fmt_s(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}h{(s % 3600) // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+# --------------------------------------------------------------------------- main loop
+
+
+def _plan_config(profile: Profile, method: str, scene: str, seed: int, overrides: dict):
+    from tsvec_core import PlanConfig
+
+    kw = dict(profile.methods.get(method, {}))
+    kl = profile.torus_kernel_length if scene == "torus" else profile.kernel_length
+    kw.update(kernel_length=kl, seed=seed, report_every=1.0)
+    kw.update({k: v for k, v in overrides.items() if v is not None})
+    if method not in ("tsvec", "se", "batch-gn"):
+        kw.pop("n_particles", None)
+    return PlanConfig.paper(method, **kw)
+
+
+def run_bench(
+    *,
+    profile: Profile,
+    scenes: Sequence[str],
+    methods: Sequence[str],
+    seeds: int,
+    out: Path,
+    data_dir: str | None = None,
+    resume: bool = False,
+    overrides: dict[str, Any] | None = None,
+    steps: int | None = None,
+    stream=None,
+) -> list[dict[str, Any]]:
+    """Run every missing (scene, method, seed), write all outputs, return the run records."""
+    from app.scenes import resolve_scene, scene_problem
+    from tsvec_core import SceneConfig, SdfConfig, Weights, make_trajectory, plan, save_trajectory
+
+    stream = stream if stream is not None else sys.stderr
+    overrides = dict(overrides or {})
+    T = int(steps or profile.steps)
+    for sub in ("runs", "histories", "trajectories", "plots", "scenes"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+
+    def seeds_of(m: str) -> list[int]:
+        return [0] if m in SINGLE else list(range(seeds))
+
+    todo = [(s, m, k) for s in scenes for m in methods for k in seeds_of(m)]
+    if resume:
+        have = {p.stem for p in (out / "runs").glob("*.json")}
+        skipped = [x for x in todo if run_key(*x) in have]
+        todo = [x for x in todo if run_key(*x) not in have]
+        if skipped:
+            stream.write(f"resume: {len(skipped)} runs already in {out}/runs\n")
+    progress = Progress(todo, profile.estimate_s, stream)
+    scfg = SceneConfig(**profile.scene_config)
+    sdfcfg = SdfConfig(**profile.sdf_config)
+    by_scene: dict[str, list[tuple[str, str, int]]] = {}
+    for x in todo:
+        by_scene.setdefault(x[0], []).append(x)
+
+    for scene_name, runs in by_scene.items():
+        t_prep = time.perf_counter()
+        scene = resolve_scene(scene_name, data_dir=data_dir, config=scfg)
+        problem, _, sdf_report = scene_problem(scene, steps=T, weights=Weights(), sdf_config=sdfcfg)
+        prep_s = time.perf_counter() - t_prep
+        stream.write(
+            f"scene {scene_name}: {scene.n_points} points, {scene.n_eig} modes, T={T}, "
+            f"prepared in {prep_s:.1f} s (SDF |f| {sdf_report.mean_abs_surface:.2e})\n"
+        )
+        save_cloud(out / "scenes" / f"{scene_name}.npz", scene)
+        info = {"n_points": scene.n_points, "n_eig": scene.n_eig, "steps": T, "prep_s": prep_s}
+        compiled: set[str] = set()
+        for key in runs:
+            _, method, seed = key
+            cfg = _plan_config(profile, method, scene_name, seed, overrides)
+            progress.start(key)
+            res = plan(
+                problem,
+                method,
+                cfg,
+                on_progress=lambda snap: progress.update(snap) and None,
+                units=scene.units,
+            )
+            # The first run of a method in this process includes JIT compilation: the first
+            # chunk's wall time minus the steady per-iteration time estimates it.
+            compile_s = 0.0
+            if method not in compiled and method != "ipopt":
+                compiled.add(method)
+                th = res.time_history
+                if len(th) > 3:
+                    steady = float(np.median(np.diff(th[len(th) // 2 :])))
+                    compile_s = max(float(th[0]) - steady, 0.0)
+            rec = _record(
+                scene_name,
+                method,
+                seed,
+                res,
+                {
+                    **info,
+                    "kernel_length": cfg.kernel_length,
+                    "step": cfg.step,
+                    "compile_s": compile_s,
+                },
+                deterministic=method in SINGLE,
+            )
+            k = run_key(*key)
+            np.savez_compressed(
+                out / "histories" / f"{k}.npz",
+                V_history=res.V_history,
+                V_history_all=res.V_history_all,
+                time_history=res.time_history,
+                best_poses=res.best_poses,
+                initial_best=res.initial_poses[res.best_index],
+            )
+            save_trajectory(out / "trajectories" / f"{k}.json", make_trajectory(res, scene))
+            (out / "runs" / f"{k}.json").write_text(
+                json.dumps(rec, indent=1, default=_json_default)
+            )
+            progress.finish(res.wall_time, rec["V"], res.status)
+
+    records = load_records(out)
+    write_outputs(out, records, profile=profile, scenes=scenes, data_dir=data_dir, stream=stream)
+    return records
+
+
+def save_cloud(path: Path, scene, max_points: int = 6000) -> None:
+    """A fixed subsample of the scene's cloud and ROI (object frame) for the renderings."""
+    P = scene.n_points
+    idx = np.arange(P)
+    if P > max_points:
+        idx = np.sort(np.random.default_rng(0).choice(P, max_points, replace=False))
+    np.savez_compressed(
+        path,
+        points=np.asarray(scene.points)[idx].astype(np.float32),
+        roi=np.asarray(scene.roi)[idx].astype(np.float32),
+        offset=np.asarray(scene.offset),
+        scale=float(scene.scale),
+        units=str(scene.units),
+    )
+
+
+def load_records(out: Path) -> list[dict[str, Any]]:
+    return [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
+
+
+def write_csv(path: Path, records: list[dict[str, Any]]) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(CSV_FIELDS), extrasaction="ignore")
+        w.writeheader()
+        for r in _sorted(records):
+            w.writerow({k: r.get(k, "") for k in CSV_FIELDS})
+
+
+def _sorted(records):
+    so = {s: i for i, s in enumerate(BENCH_SCENES + ("cylinder",))}
+    mo = {m: i for i, m in enumerate(METHOD_ORDER)}
+    return sorted(
+        records, key=lambda r: (so.get(r["scene"], 99), r["scene"], mo[r["method"]], r["seed"])
+    )
+
+
+def aggregate(records: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, Any]]:
+    """(scene, method) -> mean / std / min / max over seeds of every numeric column."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in records:
+        groups.setdefault((r["scene"], r["method"]), []).append(r)
+    agg = {}
+    for key, rs in groups.items():
+        ok = [r for r in rs if not r["failed"]]
+        a: dict[str, Any] = {"n": len(rs), "n_failed": len(rs) - len(ok), "runs": rs}
+        for c in TERMS + COVERAGE + ("iterations", "time_s"):
+            v = np.array([r[c] for r in ok], float)
+            a[c] = {
+                "mean": float(v.mean()) if len(v) else float("nan"),
+                "std": float(v.std()) if len(v) else float("nan"),
+                "min": float(v.min()) if len(v) else float("nan"),
+                "max": float(v.max()) if len(v) else float("nan"),
+            }
+        a["status"] = sorted({r["status"] for r in rs})
+        agg[key] = a
+    return agg
+
+
+def _e(x: float) -> str:
+    return "–" if not np.isfinite(x) else f"{x:.2e}"
+
+
+def _t(x: float) -> str:
+    return "–" if not np.isfinite(x) else (f"{x:.3g}" if x < 100 else f"{x:.0f}")
+
+
+def table_markdown(records: list[dict[str, Any]], with_paper: bool = True) -> str:
+    """Table I layout: per scene, the single-trajectory group, then the particle group.
+
+    Each cell is the mean over seeds; V also shows ± the standard deviation over seeds (0 for the
+    deterministic methods, which run once). Bold: the lowest mean V of each group in a scene.
+    With ``with_paper`` the paper's V and iterations are added as the last columns.
+    """
+    agg = aggregate(records)
+    scenes = [s for s in _scene_order(records)]
+    head = "| Scen. | Method | V_s | V_a | V_f | V_e | **V** (± std) | Iter. | Time (s) | runs |"
+    sep = "|---|---|---|---|---|---|---|---|---|---|"
+    if with_paper:
+        head += " paper V | paper Iter. |"
+        sep += "---|---|"
+    lines = [head, sep]
+    for s in scenes:
+        for group in (SINGLE, tuple(m for m in METHOD_ORDER if m not in SINGLE)):
+            present = [m for m in group if (s, m) in agg]
+            vals = {m: agg[(s, m)]["V"]["mean"] for m in present}
+            finite = {m: v for m, v in vals.items() if np.isfinite(v)}
+            best = min(finite, key=finite.get) if finite else None
+            for m in present:
+                a = agg[(s, m)]
+                cells = [_e(a[t]["mean"]) for t in TERMS[:4]]
+                v = f"{_e(a['V']['mean'])} ± {a['V']['std']:.1e}"
+                if m == best:
+                    v = f"**{v}**"
+                fail = f" ({a['n_failed']} failed)" if a["n_failed"] else ""
+                row = (
+                    f"| {SCENE_LABEL.get(s, s)} | {METHOD_LABEL[m]} | "
+                    + " | ".join(cells)
+                    + f" | {v} | {_t(a['iterations']['mean'])} | {_t(a['time_s']['mean'])} | "
+                    + f"{a['n']}{fail} |"
+                )
+                if with_paper:
+                    p = PAPER_TABLE.get(s, {}).get(m, "n/a")
+                    if p is None:
+                        row += " – | – |"
+                    elif p == "n/a":
+                        row += " | |"
+                    else:
+                        row += f" {p[4]:.2e} | {p[5]} |"
+                lines.append(row)
+    return "\n".join(lines) + "\n"
+
+
+def coverage_markdown(records: list[dict[str, Any]]) -> str:
+    """Coverage figures (mesh units) of the best trajectory, mean over seeds."""
+    agg = aggregate(records)
+    units = {r["scene"]: r.get("units", "") for r in records}
+    lines = [
+        "| Scen. | Method | ROI covered | time over ROI | mean abs SDF | mean align (deg) | "
+        "path length | units |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for s in _scene_order(records):
+        for m in METHOD_ORDER:
+            if (s, m) not in agg:
+                continue
+            a = agg[(s, m)]
+            lines.append(
+                f"| {SCENE_LABEL.get(s, s)} | {METHOD_LABEL[m]} | "
+                f"{a['roi_covered_fraction']['mean']:.1%} | "
+                f"{a['time_over_roi_fraction']['mean']:.1%} | {_e(a['sdf_abs_mean']['mean'])} | "
+                f"{a['align_deg_mean']['mean']:.1f} | {a['path_length']['mean']:.3g} | "
+                f"{units[s]} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def ordering_markdown(records: list[dict[str, Any]]) -> str:
+    """Per scene: methods sorted by mean V (ours and the paper's) and the paper's claims checked."""
+    agg = aggregate(records)
+    lines = [
+        "| Scen. | our ordering (mean V, low → high) | paper ordering | TSVEC lowest | "
+        "Batch GN < GN | SE worst | TSVEC / GN (ours, paper) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for s in _scene_order(records):
+        ours = {
+            m: agg[(s, m)]["V"]["mean"]
+            for m in METHOD_ORDER
+            if (s, m) in agg and np.isfinite(agg[(s, m)]["V"]["mean"])
+        }
+        paper = {m: p[4] for m, p in PAPER_TABLE.get(s, {}).items() if p is not None}
+
+        def order(d):
+            return " < ".join(METHOD_LABEL[m] for m in sorted(d, key=d.get))
+
+        def claims(d):
+            if not d:
+                return ("", "", "")
+            lo = min(d, key=d.get) == "tsvec" if "tsvec" in d else None
+            bg = d["batch-gn"] < d["gn"] if {"batch-gn", "gn"} <= d.keys() else None
+            se = max(d, key=d.get) == "se" if "se" in d else None
+            return tuple("" if c is None else ("yes" if c else "**no**") for c in (lo, bg, se))
+
+        c = claims(ours)
+        ratio = ""
+        if {"tsvec", "gn"} <= ours.keys():
+            ratio = f"{ours['tsvec'] / ours['gn']:.2f}"
+            if {"tsvec", "gn"} <= paper.keys():
+                ratio += f", {paper['tsvec'] / paper['gn']:.2f}"
+        lines.append(
+            f"| {SCENE_LABEL.get(s, s)} | {order(ours)} | {order(paper) if paper else ''} | "
+            f"{c[0]} | {c[1]} | {c[2]} | {ratio} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _scene_order(records):
+    seen = []
+    for r in _sorted(records):
+        if r["scene"] not in seen:
+            seen.append(r["scene"])
+    return seen
+
+
+def _load_avg() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def write_outputs(out: Path, records, *, profile: Profile, scenes, data_dir, stream) -> None:
+    """CSV, Markdown tables, summary and plots from all run records in ``out``."""
+    from app import bench_plots
+
+    write_csv(out / "results.csv", records)
+    md = [
+        f"# tsvec bench — profile `{profile.name}`\n",
+        f"{len(records)} runs; generated {_dt.datetime.now().isoformat(timespec='seconds')}; "
+        f"load average at the end {_load_avg()} on {os.cpu_count()} CPUs.\n",
+        "## Energies (Table I layout)\n",
+        table_markdown(records),
+        "\n## Orderings\n",
+        ordering_markdown(records),
+        "\n## Coverage of the best trajectory\n",
+        coverage_markdown(records),
+    ]
+    (out / "table.md").write_text("\n".join(md))
+    summary = {
+        "profile": dataclasses.asdict(profile),
+        "n_runs": len(records),
+        "load_average_end": _load_avg(),
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": sys.version.split()[0],
+        "total_run_s": float(sum(r["time_s"] for r in records)),
+        "created": _dt.datetime.now().isoformat(timespec="seconds"),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=_json_default))
+    bench_plots.plot_all(out, records, data_dir=data_dir, scene_config=profile.scene_config)
+    stream.write(f"wrote {out}/results.csv, table.md, plots/\n")
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="tsvec bench",
+        description="Run the paper's benchmark (Table I): scenes x methods x seeds.",
+    )
+    p.add_argument("--profile", choices=sorted(PROFILES), default="quick")
+    p.add_argument("--scenes", nargs="+", help="scene names or files (default: the profile's)")
+    p.add_argument("--methods", nargs="+", help="subset of methods (default: all six)")
+    p.add_argument("--seeds", type=int, help="seeds per particle method (default: the profile's)")
+    p.add_argument("--data-dir", help="benchmark_scenes folder (default: ../shared or env)")
+    p.add_argument("--out", help="output folder (default: bench_out/<profile>)")
+    p.add_argument("--resume", action="store_true", help="keep finished runs found in --out")
+    p.add_argument("--steps", type=int, help="override the horizon T")
+    p.add_argument("--particles", type=int, help="override N of the particle methods")
+    p.add_argument("--iters", type=int, help="override the iteration cap of every method")
+    p.add_argument(
+        "--report-only", action="store_true", help="only rebuild tables and plots from --out"
+    )
+    p.add_argument("--jax-cache", help="persistent XLA cache (default ~/.cache/tsvec/jax)")
+    return p
+
+
+def bench_main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``tsvec bench``; returns the exit status."""
+    args = build_parser().parse_args(list(argv) if argv is not None else None)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    import jax
+
+    cache = args.jax_cache or os.path.join(os.path.expanduser("~"), ".cache", "tsvec", "jax")
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    from tsvec_core import METHODS, TsvecInputError
+
+    profile = PROFILES[args.profile]
+    methods = args.methods or list(METHOD_ORDER)
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        sys.stderr.write(f"tsvec bench: unknown method(s) {bad}; choose from {METHODS}\n")
+        return 2
+    methods = [m for m in METHOD_ORDER if m in methods]
+    seeds = args.seeds if args.seeds is not None else profile.seeds
+    if seeds < 1:
+        sys.stderr.write("tsvec bench: --seeds must be >= 1\n")
+        return 2
+    out = Path(args.out or Path("bench_out") / profile.name)
+    if args.report_only:
+        records = load_records(out)
+        if not records:
+            sys.stderr.write(f"tsvec bench: no run records in {out}/runs\n")
+            return 2
+        write_outputs(out, records, profile=profile, scenes=None, data_dir=None, stream=sys.stderr)
+        return 0
+    try:
+        run_bench(
+            profile=profile,
+            scenes=args.scenes or list(profile.scenes),
+            methods=methods,
+            seeds=seeds,
+            out=out,
+            data_dir=args.data_dir,
+            resume=args.resume,
+            overrides={"n_particles": args.particles, "iters": args.iters},
+            steps=args.steps,
+        )
+    except TsvecInputError as e:
+        sys.stderr.write(f"tsvec bench: {e}\n")
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(bench_main())
