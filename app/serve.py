@@ -194,11 +194,13 @@ def _setup_logging(verbose: bool, fmt: str = "text") -> None:
 
 
 def _enable_jax_cache(data_dir: Path) -> None:
-    """Persistent XLA compilation cache: the second start compiles much less."""
+    """Persistent XLA compilation cache (``$TSVEC_JAX_CACHE`` or DATA_DIR/jax_cache): the second
+    start compiles much less."""
     try:
         import jax
 
-        jax.config.update("jax_compilation_cache_dir", str(data_dir / "jax_cache"))
+        cache = os.environ.get("TSVEC_JAX_CACHE") or str(data_dir / "jax_cache")
+        jax.config.update("jax_compilation_cache_dir", cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     except Exception as e:  # an old jax without these options: run without the cache
         logging.getLogger("tsvec.serve").warning("no JAX compilation cache: %s", e)
