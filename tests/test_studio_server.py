@@ -309,10 +309,10 @@ def test_bad_uploads_leave_the_scene(studio):
         studio.upload_mesh("evil.exe", b"MZ...")
     with pytest.raises(TsvecInputError, match="over the 0.5 MB limit"):
         studio.upload_mesh("big.obj", b"v 0 0 0\n" * 100_000)
-    before = len(studio.notes)
-    studio.upload_mesh("../../garbage.obj", b"\x00\xff not a mesh \x00" * 10)
+    # Parse errors are refused at once (the file is parsed before anything is queued).
+    with pytest.raises(TsvecInputError, match="upload 'garbage.obj'"):
+        studio.upload_mesh("../../garbage.obj", b"\x00\xff not a mesh \x00" * 10)
     assert studio.worker.wait_idle(60)
-    assert any(t == "Scene" and e for t, _, e in studio.notes[before:]), studio.notes[before:]
     assert studio.prepared is scene_before
     assert not any(".." in p.name for p in studio.upload_dir.iterdir())
 

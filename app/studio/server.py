@@ -67,6 +67,7 @@ log = logging.getLogger("tsvec.studio")
 _TERMINAL = ("done", "cancelled", "error")
 UP_AXES = ("+y", "+z", "+x", "-y", "-z", "-x")
 TRAJECTORY_FORMATS = ("json", "csv", "npz")
+MAX_UPLOADS_LISTED = 20  # uploaded meshes kept in the scene list (and in uploads/)
 
 
 @dataclasses.dataclass
@@ -516,11 +517,15 @@ class Studio:
     def upload_mesh(self, filename: str, content: bytes) -> int:
         """What the upload button does: check, store, list and load a mesh file.
 
-        Raises TsvecInputError at once for a bad name, type or size; parse errors arrive later
-        as a notification from the worker (the current scene stays). Returns the job id.
+        Raises TsvecInputError at once for a bad name, type, size or a file that does not parse
+        (it is deleted; the current scene stays); scene-preparation errors arrive later as a
+        notification from the worker. Returns the job id.
         """
         f = viser.UploadedFile(filename, content)
         path = store_upload(self.upload_dir, f.name, f.content, self.options.upload_cap_mb)
+        # Parse it now (trimesh / our PLY reader, no JAX) so that a bad file is refused at once
+        # with its own name, is not kept, and never reaches the worker or the current scene.
+        _check_parses(path, safe_upload_name(f.name))
         name = path.name.split("-", 1)[-1].rsplit(".", 1)[0]
         src = SceneSource(
             key=f"upload:{path.name}",
@@ -534,6 +539,15 @@ class Studio:
         if not hasattr(self, "_uploads"):
             self._uploads: list[SceneSource] = []
         self._uploads.append(src)
+        with self._lock:
+            current = self.prepared.source.key if self.prepared is not None else None
+        while len(self._uploads) > MAX_UPLOADS_LISTED:  # bounded list and uploads/ folder
+            old = next((u for u in self._uploads if u.key != current), None)
+            if old is None:
+                break
+            self._uploads.remove(old)
+            if old.path is not None:
+                old.path.unlink(missing_ok=True)
         self.refresh_sources()
         self._source_dd.value = src.label
         self.notify("Upload", f"{f.name}: {len(f.content) / 1e6:.2f} MB received, preparing…")
@@ -823,7 +837,7 @@ class Studio:
             raise TsvecInputError(f"ROI import '{f.name}': expected a colored .ply file")
         path = store_upload(self.upload_dir, f.name, f.content, self.options.upload_cap_mb)
         try:
-            cloud = load_colored_ply(path)
+            cloud = _user_errors(load_colored_ply, path, f"ROI import '{safe_upload_name(f.name)}'")
         finally:
             path.unlink(missing_ok=True)
         roi = transfer_roi(
@@ -1552,6 +1566,32 @@ def _run_nbytes(run: RunRecord) -> int:
             elif hasattr(v, "nbytes") and isinstance(getattr(v, "nbytes", None), int):
                 total += int(v.nbytes)
     return total
+
+
+def _user_errors(fn: Callable, path: Path, what: str):
+    """``fn(path)`` with every failure as a TsvecInputError naming ``what`` (never the server's
+    path; never a traceback to the user — it goes to the log)."""
+    try:
+        return fn(path)
+    except TsvecInputError as e:
+        msg = str(e).replace(str(path), what).replace(path.name, what)
+        raise TsvecInputError(msg if what in msg else f"{what}: {msg}") from None
+    except MemoryError:
+        raise TsvecInputError(f"{what}: too large to read") from None
+    except Exception as e:  # a parser bug must not reach the user as a traceback
+        log.error("reading %s failed:\n%s", what, traceback.format_exc())
+        raise TsvecInputError(f"{what}: cannot read the file ({describe_exception(e)})") from None
+
+
+def _check_parses(path: Path, shown: str) -> None:
+    """Parse an uploaded mesh / colored cloud; on failure delete it and raise a clean error."""
+    from tsvec_core._io import load_any
+
+    try:
+        _user_errors(load_any, path, f"upload '{shown}'")
+    except BaseException:
+        path.unlink(missing_ok=True)
+        raise
 
 
 def _opt(a):
