@@ -1589,9 +1589,50 @@ def _check_parses(path: Path, shown: str) -> None:
 
     try:
         _user_errors(load_any, path, f"upload '{shown}'")
+        _check_declared_counts(path, f"upload '{shown}'")
     except BaseException:
         path.unlink(missing_ok=True)
         raise
+
+
+def _check_declared_counts(path: Path, what: str) -> None:
+    """Text formats that declare their sizes (OFF, ASCII PLY) must hold that many data lines:
+    trimesh silently keeps the part of a truncated file that is there."""
+    ext = path.suffix.lower()
+    if ext not in (".off", ".ply"):
+        return
+    data = path.read_bytes()
+    need = None
+    if ext == ".ply":
+        from tsvec_core._io import _parse_ply_header
+
+        header = _parse_ply_header(path, data)
+        if header.fmt != "ascii":
+            return
+        body = data[header.body_offset :].decode("ascii", errors="replace").splitlines()
+        need = sum(e.count for e in header.elements)
+    else:
+        lines = [
+            ln.split("#", 1)[0].strip()
+            for ln in data.decode("ascii", errors="replace").splitlines()
+        ]
+        lines = [ln for ln in lines if ln]
+        if not lines or not lines[0].upper().endswith("OFF"):
+            return
+        head = lines[0][:-3].split() if len(lines[0]) > 3 else []
+        rest = lines[1:]
+        if not head and rest:
+            head, rest = rest[0].split(), rest[1:]
+        try:
+            need = int(head[0]) + int(head[1])
+        except (IndexError, ValueError):
+            return
+        body = rest
+    have = sum(1 for ln in body if ln.strip())
+    if need is not None and have < need:
+        raise TsvecInputError(
+            f"{what}: truncated file: its header declares {need} data lines, {have} are present"
+        )
 
 
 def _opt(a):

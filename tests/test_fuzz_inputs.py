@@ -1,0 +1,388 @@
+"""Fuzzed bad input through the same code paths as the upload button, "Import ROI", the Plan
+button and the CLI: no crash, no traceback or server path in the message, the scene unchanged.
+
+The corpus (>= 200 files, generated deterministically from a seed) covers: empty files,
+random bytes, truncated OBJ/PLY(ascii + binary)/STL/OFF/GLB, wrong and missing extensions,
+over-the-cap sizes, NaN/inf vertices, only-degenerate faces, out-of-range indices, mutated PLY
+headers (bad format, negative/huge counts, unknown types, list vertices), and file names with
+path separators, ``..`` and NUL.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+import pytest
+import trimesh
+
+from tsvec_core._errors import TsvecInputError
+
+CAP_MB = 0.5
+EXTS = (".obj", ".ply", ".stl", ".off", ".glb")
+
+
+def _mesh_bytes(mesh: trimesh.Trimesh, ext: str) -> bytes:
+    data = mesh.export(file_type=ext.lstrip("."))
+    return data.encode() if isinstance(data, str) else bytes(data)
+
+
+def _ply_cloud(n=50, normals=True, color=True, fmt="binary_little_endian") -> bytes:
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(n, 3))
+    props = ["property float x", "property float y", "property float z"]
+    cols = [pts.astype("<f4")]
+    if normals:
+        props += ["property float nx", "property float ny", "property float nz"]
+        cols.append((pts / np.linalg.norm(pts, axis=1, keepdims=True)).astype("<f4"))
+    header = f"ply\nformat {fmt} 1.0\nelement vertex {n}\n" + "\n".join(props)
+    if color:
+        header += "\nproperty uchar red\nproperty uchar green\nproperty uchar blue"
+    header += "\nend_header\n"
+    if fmt == "ascii":
+        rows = np.concatenate(cols, axis=1)
+        lines = [" ".join(f"{v:.5f}" for v in r) + (" 0 255 0" if color else "") for r in rows]
+        return (header + "\n".join(lines) + "\n").encode()
+    body = b""
+    for i in range(n):
+        for c in cols:
+            body += c[i].tobytes()
+        if color:
+            body += bytes([0, 255, 0])
+    return header.encode() + body
+
+
+def _valid_files() -> dict[str, bytes]:
+    box = trimesh.creation.box(extents=(1.0, 0.5, 0.25))
+    out = {ext: _mesh_bytes(box, ext) for ext in EXTS}
+    out[".ply-ascii"] = box.export(file_type="ply", encoding="ascii")
+    out[".ply-cloud"] = _ply_cloud()
+    return out
+
+
+def bad_corpus() -> list[tuple[str, bytes, str]]:
+    """``(file name, content, what)`` of files that must be refused."""
+    rng = np.random.default_rng(1234)
+    valid = _valid_files()
+    cases: list[tuple[str, bytes, str]] = []
+    for ext in EXTS:
+        cases.append((f"empty{ext}", b"", "empty"))
+        for k in range(15):
+            n = int(rng.integers(1, 5000))
+            cases.append((f"garbage{k}{ext}", rng.bytes(n), "random bytes"))
+        cases.append((f"zeros{ext}", b"\x00" * 4096, "zeros"))
+    for key, data in valid.items():
+        ext = key.split("-")[0]
+        if key == ".ply-cloud":
+            continue
+        # An OBJ has no declared counts: cut late, it is a valid smaller mesh (not "bad").
+        fracs = (0.02, 0.1, 0.3, 0.5, 0.7) + (() if ext == ".obj" else (0.9, 0.97))
+        for frac in fracs:
+            cut = max(1, int(len(data) * frac))
+            cases.append((f"truncated{int(frac * 100)}{ext}", data[:cut], f"truncated {key}"))
+    # Wrong extensions: the content is not what the name says.
+    obj = valid[".obj"]
+    for ext in (".stl", ".ply", ".glb", ".off"):
+        cases.append((f"obj_as{ext}", obj, "OBJ under another extension"))
+    cases.append(("ply_as.obj", valid[".ply"], "binary PLY named .obj"))
+    cases.append(("glb_as.off", valid[".glb"], "GLB named .off"))
+    for name in ("mesh.exe", "mesh.txt", "mesh.npy", "mesh.pkl", "mesh", "mesh.obj.zip", ".obj"):
+        cases.append((name, obj, "unsupported extension"))
+    # Over the cap.
+    big = int(CAP_MB * 1e6) + 1
+    for ext in (".obj", ".ply", ".stl"):
+        cases.append((f"huge{ext}", b"v 0 0 0\n" * (big // 8 + 1), "over the cap"))
+    # NaN / inf / degenerate / bad indices.
+    tri = "f 1 2 3\nf 1 3 4\n"
+    for bad in ("nan", "inf", "-inf", "NaN"):
+        cases.append(
+            (f"{bad}.obj", f"v 0 0 0\nv 1 0 0\nv 0 1 0\nv {bad} 0 1\n{tri}".encode(), "NaN")
+        )
+    cases.append(("degenerate.obj", b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\nf 1 1 2\n", "degen"))
+    cases.append(("same_point.obj", b"v 1 1 1\nv 1 1 1\nv 1 1 1\nf 1 2 3\n", "degenerate"))
+    cases.append(("collinear.off", b"OFF\n3 1 0\n0 0 0\n1 1 1\n2 2 2\n3 0 1 2\n", "degenerate"))
+    cases.append(("index.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 99\n", "index out of range"))
+    cases.append(("noface.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "no faces"))
+    cases.append(("nan.ply", _ply_nan(), "NaN in PLY"))
+    # Mutated PLY headers.
+    head_muts = [
+        b"ply\nformat binary_middle_endian 1.0\nelement vertex 3\nend_header\n",
+        b"ply\nformat ascii 1.0\nelement vertex -3\nproperty float x\nend_header\n",
+        b"ply\nformat ascii 1.0\nelement vertex 1000000000000\nproperty float x\n"
+        b"property float y\nproperty float z\nend_header\n0 0 0\n",
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 99999999\nproperty float x\n"
+        b"property float y\nproperty float z\nend_header\n" + b"\x00" * 64,
+        b"ply\nformat ascii 1.0\nelement vertex 1\nproperty quaternion x\nend_header\n1\n",
+        b"ply\nformat ascii 1.0\nelement vertex 1\nproperty list uchar int x\nend_header\n1 1\n",
+        b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float y\nproperty float z\n"
+        b"end_header\n1 2\n",
+        b"ply\nelement vertex 1\nproperty float x\nend_header\n1\n",
+        b"ply\nformat ascii 1.0\nproperty float x\nend_header\n",
+        b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+        b"property float z\nend_header\n0 0 0\n",
+        b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+        b"property float z\nend_header\na b c\n",
+        b"ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+        b"property float z\nend_header\n",
+        b"ply\nformat ascii 1.0\nelement vertex 1\nnonsense line here\nend_header\n",
+        b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+        b"property float z\nelement face 1\nproperty list uchar int vertex_indices\n"
+        b"end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n",
+        b"ply\nformat ascii 1.0\ncomment \xff\xfe\nelement vertex 1\nend_header\n",
+        b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n",
+        b"plyx",
+    ]
+    for k, h in enumerate(head_muts):
+        cases.append((f"header{k}.ply", h, "mutated PLY header"))
+    # Random single-byte mutations of a binary PLY header (keep the body).
+    ply = valid[".ply"]
+    end = ply.find(b"end_header")
+    for k in range(30):
+        b = bytearray(ply)
+        for _ in range(3):
+            i = int(rng.integers(3, end))
+            b[i] = int(rng.integers(0, 256))
+        cases.append((f"mutated{k}.ply", bytes(b[: len(b) // 2]), "mutated + truncated PLY"))
+    # Hostile file names (content refused too, so the scene must not change).
+    for name in ("../../etc/passwd.obj", "..\\..\\win.obj", "a/b/c.ply", "nul\x00byte.obj",
+                 "/abs/path.stl", "..", "../", "\x00", "CON.obj", "x" * 5000 + ".obj"):  # fmt: skip
+        cases.append((name, b"\x00garbage\xff" * 3, "hostile name"))
+    return cases
+
+
+def _ply_nan() -> bytes:
+    header = (
+        b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+        b"property float z\nend_header\n"
+    )
+    return header + b"0 0 0\nnan 1 0\n0 1 0\n"
+
+
+def bad_roi_corpus() -> list[tuple[str, bytes]]:
+    rng = np.random.default_rng(7)
+    cloud = _ply_cloud()
+    out = [("roi.obj", b"v 0 0 0"), ("roi", cloud), ("roi.ply", b""), ("../x/roi.ply", b"ply")]
+    for k in range(12):
+        out.append((f"g{k}.ply", rng.bytes(int(rng.integers(1, 3000)))))
+    for frac in (0.05, 0.3, 0.6, 0.9):
+        out.append((f"t{int(100 * frac)}.ply", cloud[: int(len(cloud) * frac)]))
+    out.append(("nocolor.ply", _ply_cloud(color=False)))  # no green: nothing to import
+    out.append(("far.ply", _ply_cloud()))  # another object's points: nothing lands on the ball
+    out.append(("nan.ply", _ply_nan()))
+    out.append(("huge.ply", b"ply\n" + b"\x00" * (int(CAP_MB * 1e6) + 10)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def studio(tmp_path_factory):
+    from app.studio.server import Studio, StudioOptions
+    from tsvec_core._scene import SceneConfig
+    from tsvec_core._sdf import SdfConfig
+
+    meshes = tmp_path_factory.mktemp("meshes")
+    trimesh.creation.icosphere(subdivisions=2, radius=0.5).export(meshes / "ball.obj")
+    (meshes / "index.json").write_text(json.dumps([{"name": "ball", "file": "ball.obj"}]))
+    s = Studio(
+        StudioOptions(
+            data_dir=tmp_path_factory.mktemp("data"),
+            port=0,
+            mesh_dir=meshes,
+            scene_config=SceneConfig(n_points=400, n_eig=12),
+            sdf_config=SdfConfig(steps=30),
+            initial_scene="ball",
+            warmup=False,
+            upload_cap_mb=CAP_MB,
+        )
+    )
+    notes: list[tuple[str, str, bool]] = []
+    real = s.notify
+
+    def notify(title, body, *, error=False, client=None):
+        notes.append((title, body, error))
+        real(title, body, error=error, client=client)
+
+    s.notify = notify
+    s.notes = notes
+    assert s.wait_scene_ready(180)
+    yield s
+    s.close()
+
+
+def _assert_clean_message(msg: str, studio) -> None:
+    assert msg and "\n" not in msg.strip(), f"not one line: {msg!r}"
+    assert "Traceback" not in msg and 'File "' not in msg, msg
+    assert str(studio.data_dir) not in msg and "uploads/" not in msg, f"server path in {msg!r}"
+
+
+def test_bad_uploads_through_the_upload_path(studio):
+    corpus = bad_corpus()
+    assert len(corpus) >= 200, len(corpus)
+    before_scene, before_roi = studio.prepared, np.asarray(studio.editor.roi).copy()
+    before_sources = [s.key for s in studio._all_sources()]
+    for name, data, what in corpus:
+        with pytest.raises(TsvecInputError) as ei:
+            studio.upload_mesh(name, data)
+        _assert_clean_message(str(ei.value), studio)
+        assert studio.prepared is before_scene, (name, what)
+    # The button callback (the guard) turns the same error into a notification, no exception.
+    n0 = len(studio.notes)
+    studio._upload_btn._impl.value = __import__("viser").UploadedFile("bad.obj", b"\x00\x01")
+    studio._guard("Upload")(studio._on_upload)(None)
+    assert studio.notes[n0:] and studio.notes[-1][2] and "bad.obj" in studio.notes[-1][1]
+    assert studio.worker.wait_idle(30) and studio.worker.alive
+    assert studio.prepared is before_scene
+    np.testing.assert_array_equal(studio.editor.roi, before_roi)
+    assert [s.key for s in studio._all_sources()] == before_sources, "bad uploads were listed"
+    assert list(studio.upload_dir.iterdir()) == [], "bad uploads were kept on disk"
+
+
+def test_bad_roi_imports(studio):
+    from app.studio.painting import ROI_THRESHOLD
+
+    studio.editor.clear()
+    studio.editor.apply(np.arange(len(studio.editor.roi)) % 7 == 0)
+    roi = np.asarray(studio.editor.roi).copy()
+    for name, data in bad_roi_corpus():
+        with pytest.raises(TsvecInputError) as ei:
+            studio.import_roi(name, data)
+        _assert_clean_message(str(ei.value), studio)
+        np.testing.assert_array_equal(studio.editor.roi, roi)
+    assert int((np.asarray(studio.editor.roi) > ROI_THRESHOLD).sum()) == int((roi > 0.1).sum())
+    assert list(studio.upload_dir.iterdir()) == []
+
+
+def test_core_loaders_raise_only_input_errors(tmp_path):
+    from tsvec_core._io import load_any, load_colored_ply, load_mesh
+
+    for k, (name, data, _) in enumerate(bad_corpus()):
+        ext = os.path.splitext(name.replace("\x00", ""))[1][:8] or ".bin"
+        p = tmp_path / f"f{k}{ext}"
+        p.write_bytes(data)
+        for fn in (load_any, load_mesh, load_colored_ply):
+            try:
+                fn(p)
+            except TsvecInputError as e:
+                assert str(p) in str(e) or p.name in str(e), f"message does not name the file: {e}"
+            # Files that a loader accepts are fine too (e.g. a cloud for load_colored_ply).
+
+
+def test_plan_parameters_are_refused(studio):
+    from app.studio.jobs import PlanRequest  # noqa: F401 - the type under test
+
+    studio.editor.clear()
+    studio.editor.apply(np.arange(len(studio.editor.roi)) % 3 == 0)
+    base = studio.plan_request()
+    bad = []
+    for v in (0, -1, -(10**9), 513, 10**6, 10**12):
+        bad.append(("n_particles", dict(n_particles=v)))
+    for v in (0, -5, 10**6, 10**12):
+        bad.append(("iters", dict(iters=v)))
+    for v in (0, 1, 2, -3, 2001, 10**9):
+        bad.append(("steps", dict(steps=v)))
+    for v in (0.0, -1.0, float("nan"), float("inf"), 1e9, -1e-9):
+        bad.append(("kernel_length", dict(kernel_length=v)))
+        bad.append(("step", dict(step=v)))
+    for v in (float("nan"), float("inf"), -0.5, 2.0):
+        bad.append(("init_noise", dict(init_noise=v)))
+    for v in (0.0, -1.0, float("nan"), 1e9):
+        bad.append(("report_every", dict(report_every=v)))
+    for k in ("smooth", "align", "attach", "ergodic"):
+        for v in (-1.0, float("nan"), float("inf"), 1e7):
+            bad.append((k, dict(weights={**base.weights, k: v})))
+    bad.append(("n_particles × steps", dict(n_particles=512, steps=2000)))
+    bad.append(("method", dict(method="magic")))
+    bad.append(("ROI", dict(roi=np.zeros(7, np.float32))))
+    bad.append(("empty", dict(roi=np.zeros_like(base.roi))))
+    n_runs = len(studio.runs)
+    for what, change in bad:
+        req = dataclasses.replace(base, **change)
+        with pytest.raises(TsvecInputError) as ei:
+            studio.submit_plan(req)
+        msg = str(ei.value)
+        _assert_clean_message(msg, studio)
+        key = what.split(" ")[0]
+        assert key in msg or what in ("ROI", "empty"), (what, msg)
+    # Through the Plan button: widget values out of range -> a notification, no job.
+    n0 = len(studio.notes)
+    studio._n_particles.value = 0
+    studio._plan_btn.value = True
+    studio._n_particles.value = 2
+    assert any(e and "n_particles" in b for _, b, e in studio.notes[n0:]), studio.notes[n0:]
+    assert not studio.worker.busy("plan") and len(studio.runs) == n_runs
+
+
+def test_diverged_plan_keeps_the_previous_result(studio, monkeypatch):
+    """The core stops on a non-finite V with status 'diverged' and the last finite state: the
+    studio lists that run, shows the message, keeps the previous run selected."""
+    from test_studio_server import FakePlan
+
+    import tsvec_core._plan
+
+    studio.editor.clear()
+    studio.editor.apply(np.arange(len(studio.editor.roi)) % 3 == 0)
+    good_fake = FakePlan(chunks=2, dt=0.0)
+    monkeypatch.setattr(tsvec_core._plan, "plan", good_fake)
+    studio.submit_plan(dataclasses.replace(studio.plan_request(), n_particles=2, steps=8))
+    assert studio.worker.wait_idle(30)
+    good = studio.selected_run
+    assert good is not None and good.status != "diverged"
+
+    def diverging(problem, config, on_progress=None, **kw):
+        r = good_fake(problem, config, on_progress, **kw)
+        return dataclasses.replace(
+            r, status="diverged", message="V became NaN at iteration 3: kept the last finite state"
+        )
+
+    monkeypatch.setattr(tsvec_core._plan, "plan", diverging)
+    n0 = len(studio.notes)
+    studio.submit_plan(dataclasses.replace(studio.plan_request(), n_particles=2, steps=8))
+    assert studio.worker.wait_idle(30)
+    assert studio.runs[-1].status == "diverged" and "(diverged)" in studio.runs[-1].label
+    assert studio.selected_run is good
+    assert ("Plan diverged", "V became NaN at iteration 3: kept the last finite state", True) in (
+        studio.notes[n0:]
+    )
+    # Both are saved (the manifest records the status).
+    m = studio.results.list()
+    assert [x["status"] for x in m[-2:]] == [good.status, "diverged"]
+
+
+def test_cli_plan_arguments_exit_2_with_one_line(tmp_path, capsys):
+    from app.cli import main
+
+    ball = tmp_path / "ball.obj"
+    trimesh.creation.icosphere(subdivisions=1).export(ball)
+    bad_args = [
+        ["--particles", "0"], ["--particles", "-3"], ["--particles", "1000000000"],
+        ["--iters", "0"], ["--iters", "-1"], ["--step-size", "nan"], ["--step-size", "-1"],
+        ["--step-size", "inf"], ["--kernel-length", "0"], ["--kernel-length", "-2"],
+        ["--kernel-length", "1e12"], ["--weights", "1,2,3"], ["--weights", "a,b,c,d"],
+        ["--weights=-1,1,1,1"], ["--weights", "nan,1,1,1"], ["--weights", "inf,1,1,1"],
+        ["--out", str(tmp_path / "x.txt")], ["--seed", "-1"],
+    ]  # fmt: skip
+    for extra in bad_args:
+        rc = main(["plan", "--scene", str(ball), "--quiet", *extra])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2, (extra, rc, err)
+        assert len(err.splitlines()) == 1 and err.startswith("tsvec: error:"), (extra, err)
+        assert "Traceback" not in err
+    # Bad scene files (the same loaders as the upload path).
+    # (The core keeps what a truncated OFF / ASCII PLY holds; the studio's upload check refuses
+    # them, so the CLI subset leaves truncations out.)
+    cli_cases = [c for c in bad_corpus() if not c[2].startswith("truncated")]
+    for k, (name, data, _) in enumerate(cli_cases[::5]):
+        ext = os.path.splitext(name.replace("\x00", ""))[1][:8] or ".bin"
+        p = tmp_path / f"s{k}{ext}"
+        p.write_bytes(data)
+        rc = main(["plan", "--scene", str(p), "--quiet"])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2, (name, rc, err)
+        assert len(err.splitlines()) == 1 and "Traceback" not in err, (name, err)
+
+
+def test_corpus_is_deterministic():
+    a = [(n, len(d)) for n, d, _ in bad_corpus()]
+    b = [(n, len(d)) for n, d, _ in bad_corpus()]
+    assert a == b and len(a) >= 200
