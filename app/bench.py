@@ -330,8 +330,11 @@ class Progress:
         assert self.current is not None
         self.measured.setdefault(self.current[1], []).append(seconds)
         self.done += 1
-        self._print(f"done in {seconds:.1f} s, V={V:.4g} ({status})", force=True)
+        key = self.current
         self.current = None
+        self._print(
+            f"done {key[0]} {key[1]} s{key[2]} in {seconds:.1f} s, V={V:.4g} ({status})", force=True
+        )
 
     def skip(self, key: tuple[str, str, int]) -> None:
         if key in self.todo:

@@ -82,9 +82,9 @@ def draw_trajectory(
     front = (points - c) @ cam >= 0
     sel = roi > 0.1
     for mask, color, alpha, size in (
-        (~sel & ~front, "#b0b8c8", 0.05, 1.0),
-        (~sel & front, "#7f8fa6", 0.25, 1.5),
-        (sel, "#2ca02c", 0.6, 2.5),
+        (~sel & ~front, "#9aa8c0", 0.10, 1.5),
+        (~sel & front, "#5f7fb0", 0.35, 2.0),
+        (sel, "#2ca02c", 0.75, 3.0),
     ):
         p = points[mask]
         if len(p):
@@ -110,7 +110,7 @@ def draw_trajectory(
         arrow_length_ratio=0.0,
     )
     lo, hi = points.min(0), points.max(0)
-    mid, half = (lo + hi) / 2, (hi - lo).max() / 2 * 1.05
+    mid, half = (lo + hi) / 2, (hi - lo).max() / 2 * 0.8
     ax.set_xlim(mid[0] - half, mid[0] + half)
     ax.set_ylim(mid[1] - half, mid[1] + half)
     ax.set_zlim(mid[2] - half, mid[2] + half)
@@ -174,13 +174,12 @@ def plot_convergence(out: Path, scene: str, runs: dict[str, list[dict]]) -> Path
                 axes[0].fill_between(
                     np.arange(1, n + 1), stack.min(0), stack.max(0), color=col, alpha=0.15, lw=0
                 )
-    for ax, xl in zip(axes, ("iteration", "wall time (s)"), strict=True):
+    for ax, xl in zip(axes, ("iteration", "wall time (s, incl. JIT compilation)"), strict=True):
         ax.set_yscale("log")
         ax.set_xlabel(xl)
         ax.set_ylabel("best V")
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_xscale("log")
-    axes[1].set_xscale("log")
     axes[1].legend(fontsize=7, loc="upper right")
     fig.suptitle(f"{scene}: energy of the best particle", fontsize=10)
     fig.tight_layout()
@@ -213,7 +212,7 @@ def plot_trajectories(out: Path, scene: str, runs: dict[str, list[dict]]) -> Pat
             poses = d["best_poses"].copy()
         ax = fig.add_subplot(rows, cols, i + 1, projection="3d")
         draw_trajectory(ax, points, roi, poses, title=f"{LABEL[m]}: V={r['V']:.3g}", view=view)
-    fig.suptitle(f"{scene}: best trajectory per method (path light→dark red = time)", fontsize=10)
+    fig.suptitle(f"{scene}: best trajectory per method", fontsize=10)
     fig.tight_layout()
     path = out / "plots" / f"bench_{scene}_trajectories.png"
     fig.savefig(path)
