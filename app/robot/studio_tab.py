@@ -168,6 +168,33 @@ def _yaw_of_quat(wxyz: np.ndarray) -> float:
     return float(np.rad2deg(np.arctan2(R[1, 0], R[0, 0])))
 
 
+def display_mesh(mesh: trimesh.Trimesh, cell: float) -> trimesh.Trimesh:
+    """A lighter copy of a face-coloured mesh for the browser: vertex clustering on a ``cell``
+    (m) grid (each cluster at its vertices' mean), degenerate and duplicate faces dropped.
+
+    The menagerie visual meshes have ~127k triangles; software WebGL (headless or GPU-less
+    browsers) renders them slowly enough to make the whole page sluggish. ``cell <= 0``
+    returns ``mesh`` unchanged.
+    """
+    if cell <= 0:
+        return mesh
+    v, f = np.asarray(mesh.vertices, float), np.asarray(mesh.faces)
+    _, inv = np.unique(np.round(v / cell).astype(np.int64), axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    cnt = np.bincount(inv)
+    nv = np.zeros((len(cnt), 3))
+    np.add.at(nv, inv, v)
+    nv /= cnt[:, None]
+    nf = inv[f]
+    ok = (nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 0] != nf[:, 2])
+    _, keep = np.unique(np.sort(nf[ok], axis=1), axis=0, return_index=True)
+    keep = np.sort(keep)
+    out = trimesh.Trimesh(nv, nf[ok][keep], process=False)
+    colors = np.asarray(mesh.visual.face_colors)[ok][keep]
+    out.visual = trimesh.visual.ColorVisuals(out, face_colors=colors)
+    return out
+
+
 def _segments(p: np.ndarray) -> np.ndarray:
     p = np.asarray(p, np.float32)
     if len(p) < 2:
@@ -286,8 +313,11 @@ def reach_markdown(rep: ReachReport, total: int) -> str:
 class RobotTab:
     """The Robot tab's state, GUI handles and scene nodes (one per studio)."""
 
-    def __init__(self, studio: Any, *, suggest_budget_s: float = 45.0) -> None:
+    def __init__(
+        self, studio: Any, *, suggest_budget_s: float = 45.0, mesh_cell: float = 0.005
+    ) -> None:
         self.studio = studio
+        self.mesh_cell = float(mesh_cell)  # display decimation of the arm meshes (m)
         self.server: viser.ViserServer = studio.server
         self.suggest_budget_s = float(suggest_budget_s)
         self._lock = threading.RLock()
@@ -481,7 +511,12 @@ class RobotTab:
                 continue
             wxyz, xyz = poses[name]
             self.arm[name] = self.server.scene.add_mesh_trimesh(
-                f"{ROOT}/arm/{name}", mesh, wxyz=wxyz, position=xyz
+                f"{ROOT}/arm/{name}",
+                display_mesh(mesh, self.mesh_cell),
+                wxyz=wxyz,
+                position=xyz,
+                cast_shadow=False,  # shadows double the (software) rendering cost
+                receive_shadow=False,
             )
 
     # ------------------------------------------------------------ scene: object -----------
@@ -960,7 +995,11 @@ class RobotTab:
     def _player_loop(self) -> None:
         last = time.monotonic()
         last_poll = 0.0
+        studio_closed = getattr(self.studio, "_closed", None)
         while not self._closed.wait(1.0 / 30.0):
+            if isinstance(studio_closed, threading.Event) and studio_closed.is_set():
+                self.close()  # the studio shut down: stop drawing into a stopped server
+                break
             now = time.monotonic()
             dt, last = now - last, now
             try:
@@ -1037,8 +1076,8 @@ class RobotTab:
         """Point ``client``'s camera at the robot and the object (a view from front-right)."""
         wxyz, pos = root_pose(self._up_name)
         R = _quat_to_mat(wxyz)
-        look = R @ np.array([0.35, 0.0, 0.45]) + pos
-        eye = R @ np.array([1.55, -1.25, 1.05]) + pos
+        look = R @ np.array([0.35, 0.0, 0.4]) + pos
+        eye = R @ np.array([1.2, -0.95, 0.9]) + pos
         client.camera.up_direction = tuple(R[:, 2])
         client.camera.position = tuple(eye)
         client.camera.look_at = tuple(look)
