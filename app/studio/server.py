@@ -861,7 +861,7 @@ class Studio:
 
     def _on_roi_export(self, event) -> None:
         name, data = self.roi_file()
-        event.client.send_file_download(name, data, save_immediately=True)
+        event.client.send_file_download(safe_upload_name(name), data, save_immediately=True)
 
     def roi_file(self) -> tuple[str, bytes]:
         """``(file name, bytes)`` of the current ROI as a benchmark-format colored PLY (mesh
