@@ -27,10 +27,17 @@ def _fail(msg: str, code: int = 2) -> int:
     return code
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a bad argument as one line (no usage dump) with exit code 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def plan_parser() -> argparse.ArgumentParser:
     from tsvec_core import METHODS
 
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="tsvec plan",
         description="Plan an ergodic coverage trajectory over a surface's painted region.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
