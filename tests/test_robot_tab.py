@@ -109,6 +109,7 @@ def _wait_idle(rt: RobotTab, timeout=60.0):
 def test_tab_draws_robot_object_and_default_placement(env):
     studio, rt = env
     assert isinstance(rt, RobotTab)
+    assert not rt._root.visible  # hidden until the tab is used (heavy for software WebGL)
     assert set(rt.arm) == {f"link{i}" for i in range(8)} | {"pen"}
     assert all(name.startswith("/robot/arm/") for name in (h.name for h in rt.arm.values()))
     # default placement: bbox centre 0.5 m in front, bottom at 0.45 m, upright
@@ -131,6 +132,7 @@ def test_solve_ik_via_button_replay_and_download(env, tmp_path):
     _wait_idle(rt)
     rep = rt.replay
     assert rep is not None, studio.notes
+    assert rt._root.visible  # a Robot-tab action shows the robot scene
     res = rep.result
     assert res.q.shape == (T, 7)
     assert res.reachable, res.summary()
@@ -139,7 +141,7 @@ def test_solve_ik_via_button_replay_and_download(env, tmp_path):
     targets = rt.placement().to_base(_stroke_mesh_rows()[:, :3])
     assert np.linalg.norm(res.tip_positions - targets, axis=1).max() < 1e-3
     assert "position error max / mean" in rt._errors_md.content
-    assert "✅" in rt._errors_md.content
+    assert "| reachable | yes |" in rt._errors_md.content
     # scrubbing moves the drawn links to the forward-kinematics poses of that waypoint
     k = T // 2
     rt._scrub.value = k  # what a drag of the slider does (fires on_update)

@@ -266,7 +266,7 @@ def errors_table(res: IkResult) -> str:
         k, g, w, d = res.collisions[0]
         col = f"**{ncol} waypoints** (first: {k}, {g} in {w}, {1000 * d:.1f} mm)"
     bad = len(res.failing_waypoints)
-    verdict = "✅ yes" if res.reachable else f"❌ **NO** ({bad} waypoints not ok)"
+    verdict = "yes" if res.reachable else f"**NO** ({bad} waypoints not ok)"
     rows = [
         ("reachable", verdict),
         ("waypoints · duration", f"{len(res.t)} · {res.t[-1]:.2f} s"),
@@ -288,9 +288,9 @@ def reach_markdown(rep: ReachReport, total: int) -> str:
         len(rep.collision_waypoints),
     )
     head = (
-        f"✅ **reachable**: all {total} waypoints"
+        f"**reachable**: all {total} waypoints"
         if rep.reachable
-        else f"❌ **not reachable**: {nf} of {total} waypoints unreachable"
+        else f"**not reachable**: {nf} of {total} waypoints unreachable"
         + (f", {nc} in collision" if nc else "")
     )
     rows = [
@@ -456,12 +456,16 @@ class RobotTab:
             self._download_btn = gui.add_button(
                 "Download joint trajectory", icon=viser.Icon.DOWNLOAD, disabled=True
             )
-        self._show_robot = gui.add_checkbox("Show robot scene", True)
+        # Hidden until the tab is used: the arm is heavy for software-WebGL browsers and would
+        # slow down painting and planning (viser cannot tell which tab is open).
+        self._show_robot = gui.add_checkbox(
+            "Show robot scene", False, hint="Shown by any Robot-tab action"
+        )
 
     def _wire(self) -> None:
         g = self._guard
         for h in (self._x, self._y, self._z, self._yaw, self._size_num, self._up_obj):
-            h.on_update(g("Placement")(lambda e: None if self._syncing else self._placed("gui")))
+            h.on_update(g("Placement")(lambda e: None if self._syncing else self._edited()))
         self._reset_btn.on_click(g("Placement")(lambda e: self.reset_placement()))
         self._show_gizmo.on_update(g("Placement")(lambda e: self._draw_gizmo()))
         self._check_btn.on_click(g("Check reachability")(lambda e: self.check_reachability()))
@@ -483,7 +487,9 @@ class RobotTab:
             root.wxyz, root.position = wxyz, pos
             root.visible = bool(self._show_robot.value)
             return
-        self._root = sc.add_frame(ROOT, show_axes=False, wxyz=wxyz, position=pos)
+        self._root = sc.add_frame(
+            ROOT, show_axes=False, wxyz=wxyz, position=pos, visible=bool(self._show_robot.value)
+        )
         sc.add_grid(
             f"{ROOT}/floor",
             width=1.6,
@@ -606,7 +612,7 @@ class RobotTab:
         try:
             pl = self.placement()
         except TsvecInputError as e:
-            self._obj_md.content += f"\n\n⚠ {e}"
+            self._obj_md.content += f"\n\n**{e}**"
             return
         sc = self.server.scene
         with self.server.atomic():
@@ -651,12 +657,21 @@ class RobotTab:
         )
         if stale:
             self._errors_md.content = (
-                "⚠ **Placement changed** since this solve: press **Solve IK** again.\n\n"
+                "**Placement changed** since this solve: press **Solve IK** again.\n\n"
                 + errors_table(rep.result)
             )
             self.server.scene.remove_by_name(f"{ROOT}/trace")
         self.report = None
         self.server.scene.remove_by_name(f"{ROOT}/bad")
+
+    def _edited(self) -> None:
+        self.show_robot()
+        self._placed("gui")
+
+    def show_robot(self) -> None:
+        """Make the robot scene visible (every Robot-tab action does)."""
+        if not self._show_robot.value:
+            self._show_robot.value = True  # on_update redraws
 
     def _draw_gizmo(self) -> None:
         sc = self.server.scene
@@ -737,6 +752,7 @@ class RobotTab:
             _segments(self._lifted(pl, poses, 0.001)),
             colors=PATH_RGB,
             thickness=3.0,
+            thickness_units="screen",
         )
         self._update_run_md()
 
@@ -752,6 +768,7 @@ class RobotTab:
             return self._job is not None and not self._job.done()
 
     def _submit(self, name: str, fn: Callable[[], Any]) -> Future:
+        self.show_robot()
         with self._lock:
             if self._job is not None and not self._job.done():
                 raise TsvecInputError(f"{self._job_name} is still running: wait for it to finish")
@@ -910,7 +927,11 @@ class RobotTab:
         n = rep.placement.rotation @ _quat_to_mat(rep.poses_mesh[:, 3:])[:, :, 2].T
         trace = res.tip_positions + 0.002 * n.T
         self.server.scene.add_line_segments(
-            f"{ROOT}/trace", _segments(trace), colors=TRACE_RGB, thickness=3.0
+            f"{ROOT}/trace",
+            _segments(trace),
+            colors=TRACE_RGB,
+            thickness=3.0,
+            thickness_units="screen",
         )
         self._errors_md.content = (
             f"Run **{rep.run_label}** · pen {rep.pen_length:g} m · {rep.tool_speed:g} m/s\n\n"
@@ -1070,14 +1091,17 @@ class RobotTab:
                 if place is not None:
                     place(c)
             else:
+                self.show_robot()
                 self.robot_camera(c)
 
     def robot_camera(self, client) -> None:
-        """Point ``client``'s camera at the robot and the object (a view from front-right)."""
+        """Point ``client``'s camera at the robot and the object."""
         wxyz, pos = root_pose(self._up_name)
         R = _quat_to_mat(wxyz)
-        look = R @ np.array([0.35, 0.0, 0.4]) + pos
-        eye = R @ np.array([1.2, -0.95, 0.9]) + pos
+        # From the robot's right, a little behind it: the arm and the object's side that faces
+        # the robot (where the default placement expects the path) are both in view.
+        look = R @ np.array([0.3, 0.0, 0.45]) + pos
+        eye = R @ np.array([-0.15, -1.15, 0.95]) + pos
         client.camera.up_direction = tuple(R[:, 2])
         client.camera.position = tuple(eye)
         client.camera.look_at = tuple(look)
