@@ -592,6 +592,20 @@ def table_markdown(records: list[dict[str, Any]], with_paper: bool = True) -> st
     return "\n".join(lines) + "\n"
 
 
+def paper_table_markdown() -> str:
+    """The paper's Table I (all columns), for side-by-side reading."""
+    lines = [
+        "| Scen. | Method | V_s | V_a | V_f | V_e | V | Iter. | Time (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s, rows in PAPER_TABLE.items():
+        for m in METHOD_ORDER:
+            p = rows.get(m)
+            cells = ["–"] * 7 if p is None else [f"{x:.2e}" for x in p[:5]] + [str(p[5]), str(p[6])]
+            lines.append(f"| {SCENE_LABEL[s]} | {METHOD_LABEL[m]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def coverage_markdown(records: list[dict[str, Any]]) -> str:
     """Coverage figures (mesh units) of the best trajectory, mean over seeds."""
     agg = aggregate(records)
