@@ -55,7 +55,7 @@ def _child(kind: str, scene_name: str, steps: int, n: int, iters: int) -> dict:
         )
     method = kind
     cfg = PlanConfig.paper(
-        method, n_particles=n, iters=iters, report_every=1e9 if method == "gn" else 2.0
+        method, n_particles=n, iters=iters, report_every=30.0
     )
     t0 = time.perf_counter()
     plan(problem, method, PlanConfig.paper(method, n_particles=n, iters=2))  # compile
