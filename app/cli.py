@@ -73,6 +73,12 @@ def plan_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--step-size", type=float, help="tsvec/se step size")
     p.add_argument("--kernel-length", type=float, help="Stein kernel length l")
+    p.add_argument(
+        "--kernel",
+        choices=("timestep", "trajectory"),
+        help="Stein kernel: the paper's "
+        "per-waypoint sum, or the authors' code's whole-trajectory RBF (docs/benchmark.md)",
+    )
     p.add_argument("--weights", help="w_s,w_a,w_f,w_e (default 5,3,3,0.1)")
     p.add_argument("--out", help="trajectory file to write (.json, .csv or .npz)")
     p.add_argument("--all-particles", action="store_true", help="store every particle (JSON/NPZ)")

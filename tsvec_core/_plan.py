@@ -69,6 +69,8 @@ class PlanConfig:
     tol: float = 1e-4
     precond: str = "structured"
     kernel_normalize: str = "mean"
+    kernel: str = "timestep"
+    kernel_rank: int | None = 32
     time_limit: float | None = None
     ipopt_hessian: str = "limited-memory"
     report_every: float = 0.3
@@ -111,6 +113,10 @@ class PlanConfig:
             num("time_limit", 0.1, 1e6)
         if self.precond not in ("structured", "exact"):
             raise TsvecInputError(f"precond={self.precond!r} must be 'structured' or 'exact'")
+        if self.kernel not in ("timestep", "trajectory"):
+            raise TsvecInputError(f"kernel={self.kernel!r} must be 'timestep' or 'trajectory'")
+        if self.kernel_rank is not None:
+            num("kernel_rank", 1, 1000, True)
         if self.kernel_normalize not in ("mean", "sum"):
             raise TsvecInputError(f"kernel_normalize={self.kernel_normalize!r}: 'mean' or 'sum'")
         if self.ipopt_hessian not in ("limited-memory", "exact"):
@@ -241,6 +247,8 @@ def _plan_chunked(problem, config, X0, on_progress, units) -> PlanResult:
             preconditioned=(m == "tsvec"),
             precond=config.precond,
             kernel_normalize=config.kernel_normalize,
+            kernel=config.kernel,
+            kernel_rank=None if config.kernel_rank is None else int(config.kernel_rank),
         )
         state = _jit_stein_init(problem, X0j)
         chunk = lambda s, n: _jit_stein_chunk(problem, s, params, n)  # noqa: E731

@@ -16,6 +16,11 @@ et al. extended to SE(3) (paper Eq. for α):
 
 with ``H_i = J_iᵀJ_i`` the Gauss–Newton matrix of particle i (not transported, as in the paper).
 
+``kernel="trajectory"`` uses the authors' code's whole-trajectory form
+``k = exp(−Σ_t ‖x_t ⊖ x'_t‖² / l)`` instead (it decays much faster with distance; see
+docs/benchmark.md for the measured difference). ``kernel_rank=M`` keeps only the M largest
+kernel-gradient rows ĝ_ij in the structured S_j (None = all N, exact).
+
 Kernel normalisation: the paper writes the plain sum over t, for which ``k(X, X) = T`` and the
 preconditioned step shrinks by 1/T (α ≈ −H⁻¹∇V / k); with the mean, ``k(X, X) = 1`` and the
 paper's τ = 0.1 is a tenth of a Gauss–Newton step. ``kernel_normalize="sum"`` restores the sum.
@@ -49,6 +54,8 @@ class SteinParams:
     preconditioned: jdc.Static[bool] = True
     precond: jdc.Static[str] = "structured"  # "structured" | "exact"
     kernel_normalize: jdc.Static[str] = "mean"  # "mean" | "sum"
+    kernel: jdc.Static[str] = "timestep"  # "timestep" (paper) | "trajectory" (authors' code)
+    kernel_rank: jdc.Static[int | None] = None  # keep only the largest ĝ_ij rows in S_j
     repulsion: jdc.Static[bool] = True  # False drops ∇k (tests: particles then collapse)
 
 
@@ -63,18 +70,29 @@ def stein_init(problem: Problem, X0: jax.Array) -> SteinState:
 
 
 def _kernel_row(params: SteinParams, Xs: jax.Array, Xj: jax.Array):
-    """Kernel values k_ij (N,), gradients ∇_1 k(X_i, X_j) at X_i (N, T, 6) and Ad_{X_j⁻¹X_i}."""
+    """Kernel values k_ij (N,), gradients ∇_1 k(X_i, X_j) at X_i (N, T, 6) and Ad_{X_j⁻¹X_i}.
+
+    With ``ξ_t = x_i,t ⊖ x_j,t = log(x_j,t⁻¹ x_i,t)`` the right-perturbation derivative is
+    ``∂ξ_t/∂δ_t = J_r⁻¹(ξ_t)`` (jaxlie's ``jlog`` of the relative pose), so
+    ``∇_t exp(−‖ξ_t‖²/l) = −(2/l) exp(−‖ξ_t‖²/l) J_r⁻¹(ξ_t)ᵀ ξ_t`` in closed form (tests check
+    it against autodiff); this is ~10× cheaper than differentiating through log/exp for the
+    N²·T pairs.
+    """
     T = Xj.shape[0]
-    norm = (1.0 / T) if params.kernel_normalize == "mean" else 1.0
-
-    def k_of(delta, Xi):
-        xi = _lie.minus(_lie.rplus(Xi, delta), Xj)  # (T, 6)
-        return norm * jnp.sum(jnp.exp(-jnp.sum(xi**2, axis=-1) / params.kernel_length))
-
-    zero = jnp.zeros((T, 6), Xj.dtype)
-    k, grad = jax.vmap(lambda Xi: jax.value_and_grad(k_of)(zero, Xi))(Xs)
-    Ad = jax.vmap(lambda Xi: _lie.se3(Xj).inverse().multiply(_lie.se3(Xi)).adjoint())(Xs)
-    return k, grad, Ad  # (N,), (N, T, 6), (N, T, 6, 6)
+    rel = _lie.se3(Xj).inverse() @ _lie.se3(Xs)  # (N, T): x_j⁻¹ x_i
+    xi = rel.log()  # (N, T, 6)
+    Jinv = rel.jlog()  # (N, T, 6, 6)
+    d2 = jnp.sum(xi**2, axis=-1)
+    dir_ = jnp.einsum("ntab,nta->ntb", Jinv, xi) * (-2.0 / params.kernel_length)
+    if params.kernel == "trajectory":
+        k = jnp.exp(-jnp.sum(d2, axis=-1) / params.kernel_length)
+        grad = k[:, None, None] * dir_
+    else:
+        norm = (1.0 / T) if params.kernel_normalize == "mean" else 1.0
+        e = norm * jnp.exp(-d2 / params.kernel_length)
+        k = jnp.sum(e, axis=-1)
+        grad = e[..., None] * dir_
+    return k, grad, rel.adjoint()  # (N,), (N, T, 6), (N, T, 6, 6)
 
 
 def _directions(params: SteinParams, X: jax.Array, g: jax.Array, j: jax.Array):
@@ -95,6 +113,12 @@ def _structured_solve(params, band_all, U_self, phi, g_hat, k):
     kappa = jnp.sum(k2)
     band = jnp.einsum("i,itkab->tkab", k2, band_all)
     band = _linalg.add_diagonal(band, params.damping * kappa)
+    if params.kernel_rank is not None and params.kernel_rank < N:
+        # Keep the M largest kernel-gradient rows: the others are ~0 once particles separate,
+        # and each row costs O(6T·(S+M)) in the capacitance matrix.
+        norms = jnp.sum(g_hat.reshape(N, -1) ** 2, axis=-1)
+        _, top = jax.lax.top_k(norms, params.kernel_rank)
+        g_hat = g_hat[top]
     U = jnp.concatenate([jnp.sqrt(kappa) * U_self, g_hat / jnp.sqrt(N)], axis=0)
     return _linalg.solve_banded_lowrank(band, U, phi)
 
