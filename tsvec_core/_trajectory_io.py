@@ -54,10 +54,10 @@ class TrajectoryFile:
             "frame": self.frame,
             "poses": np.asarray(self.poses, np.float64).round(9).tolist(),
             "method": self.method,
-            "config": _jsonable(self.config),
-            "metrics": _jsonable(self.metrics),
-            "scene": _jsonable(self.scene),
-            "created": self.created or _now(),
+            "config": to_jsonable(self.config),
+            "metrics": to_jsonable(self.metrics),
+            "scene": to_jsonable(self.scene),
+            "created": self.created or utc_now(),
         }
         if self.particles is not None:
             doc["particles"] = np.asarray(self.particles, np.float64).round(9).tolist()
@@ -68,19 +68,21 @@ class TrajectoryFile:
         return _to_wxyz_xyz(self.poses)
 
 
-def _now() -> str:
+def utc_now() -> str:
+    """Current UTC time, ISO 8601 to the second (file time stamps)."""
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 
 
-def _jsonable(x: Any) -> Any:
+def to_jsonable(x: Any) -> Any:
+    """Plain JSON types for numpy scalars/arrays, tuples and dicts; NaN/inf -> null."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): to_jsonable(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
+        return [to_jsonable(v) for v in x]
     if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
+        return to_jsonable(x.tolist())
     if isinstance(x, np.generic):
-        return _jsonable(x.item())
+        return to_jsonable(x.item())
     if isinstance(x, float) and not math.isfinite(x):
         return None
     if x is None or isinstance(x, str | int | float | bool):
@@ -131,7 +133,7 @@ def make_trajectory(result: Any, scene: Any, *, include_particles: bool = False)
             "scale": scale,
         },
         particles=particles,
-        created=_now(),
+        created=utc_now(),
     )
 
 
@@ -160,9 +162,9 @@ def trajectory_bytes(traj: TrajectoryFile, fmt: str = "json") -> bytes:
             "meta_json": np.array(
                 json.dumps(
                     {
-                        "config": _jsonable(traj.config),
-                        "metrics": _jsonable(traj.metrics),
-                        "scene": _jsonable(traj.scene),
+                        "config": to_jsonable(traj.config),
+                        "metrics": to_jsonable(traj.metrics),
+                        "scene": to_jsonable(traj.scene),
                         "created": traj.created,
                     }
                 )

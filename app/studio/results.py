@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from tsvec_core._errors import TsvecInputError
+from tsvec_core._trajectory_io import to_jsonable, utc_now
 
 log = logging.getLogger("tsvec.studio.results")
 
@@ -270,24 +271,8 @@ def npz_bytes(**arrays: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def _now() -> str:
-    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return _jsonable(x.item())
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    if x is None or isinstance(x, str | int | float | bool):
-        return x
-    return str(x)
+_now = utc_now
+_jsonable = to_jsonable
 
 
 # ---- studio runs <-> result folders ----------------------------------------------------------
