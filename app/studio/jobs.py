@@ -200,6 +200,7 @@ def train_scene_sdf(
 def validate_request(req: PlanRequest, n_points: int) -> None:
     """Reject bad parameters with a message naming the parameter (before any JAX work)."""
     from tsvec_core._plan import METHODS
+    from tsvec_core._problem import Weights
 
     if req.method not in METHODS:
         raise TsvecInputError(f"method '{req.method}' is not one of {', '.join(METHODS)}")
@@ -212,9 +213,10 @@ def validate_request(req: PlanRequest, n_points: int) -> None:
             f"n_particles × steps = {req.n_particles} × {req.steps} is over {MAX_POSES} poses: "
             "use fewer particles or fewer steps T (memory grows with their product)"
         )
-    for name, v in req.weights.items():
-        if not (np.isfinite(v) and 0.0 <= v <= 1e6):
-            raise TsvecInputError(f"weight {name}={v!r} must be a finite number in [0, 1e6]")
+    try:
+        Weights(**req.weights).validate()  # the core's own check, same message as the CLI
+    except TypeError as exc:
+        raise TsvecInputError(f"unknown weight in {sorted(req.weights)}") from exc
     if req.roi.shape != (n_points,):
         raise TsvecInputError("the ROI does not match the scene: repaint it")
     if not np.any(req.roi > 0.1):
