@@ -11,12 +11,12 @@ path separators, ``..`` and NUL.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 
 import numpy as np
 import pytest
 import trimesh
+from _tiny_studio import make_tiny_studio
 
 from tsvec_core._errors import TsvecInputError
 
@@ -177,25 +177,7 @@ def bad_roi_corpus() -> list[tuple[str, bytes]]:
 
 @pytest.fixture(scope="module")
 def studio(tmp_path_factory):
-    from app.studio.server import Studio, StudioOptions
-    from tsvec_core._scene import SceneConfig
-    from tsvec_core._sdf import SdfConfig
-
-    meshes = tmp_path_factory.mktemp("meshes")
-    trimesh.creation.icosphere(subdivisions=2, radius=0.5).export(meshes / "ball.obj")
-    (meshes / "index.json").write_text(json.dumps([{"name": "ball", "file": "ball.obj"}]))
-    s = Studio(
-        StudioOptions(
-            data_dir=tmp_path_factory.mktemp("data"),
-            port=0,
-            mesh_dir=meshes,
-            scene_config=SceneConfig(n_points=400, n_eig=12),
-            sdf_config=SdfConfig(steps=30),
-            initial_scene="ball",
-            warmup=False,
-            upload_cap_mb=CAP_MB,
-        )
-    )
+    s = make_tiny_studio(tmp_path_factory, upload_cap_mb=CAP_MB)
     notes: list[tuple[str, str, bool]] = []
     real = s.notify
 
@@ -205,7 +187,6 @@ def studio(tmp_path_factory):
 
     s.notify = notify
     s.notes = notes
-    assert s.wait_scene_ready(180)
     yield s
     s.close()
 

@@ -13,14 +13,13 @@ tests/test_persistence.py through the persistent JAX cache). Loopback only; boun
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 import urllib.request
 
 import numpy as np
 import pytest
-import trimesh
+from _tiny_studio import make_tiny_studio
 from _viser_ws import ViserWsClient
 
 N_CLIENTS = 5
@@ -30,29 +29,13 @@ MAX_RUNS = 4
 
 @pytest.fixture(scope="module")
 def studio(tmp_path_factory):
-    from app.studio.server import Studio, StudioOptions
-    from tsvec_core._scene import SceneConfig
-    from tsvec_core._sdf import SdfConfig
-
-    meshes = tmp_path_factory.mktemp("meshes")
-    trimesh.creation.icosphere(subdivisions=2, radius=0.5).export(meshes / "ball.obj")
-    (meshes / "index.json").write_text(json.dumps([{"name": "ball", "file": "ball.obj"}]))
-    s = Studio(
-        StudioOptions(
-            data_dir=tmp_path_factory.mktemp("data"),
-            port=0,
-            mesh_dir=meshes,
-            scene_config=SceneConfig(n_points=400, n_eig=12),
-            sdf_config=SdfConfig(steps=30),
-            initial_scene="ball",
-            warmup=False,
-            upload_cap_mb=1.0,
-            max_runs=MAX_RUNS,
-            plan_defaults=dict(method="tsvec", n_particles=2, iters=6, steps=8),
-            draw_hz=10.0,
-        )
+    s = make_tiny_studio(
+        tmp_path_factory,
+        upload_cap_mb=1.0,
+        max_runs=MAX_RUNS,
+        plan_defaults=dict(method="tsvec", n_particles=2, iters=6, steps=8),
+        draw_hz=10.0,
     )
-    assert s.wait_scene_ready(180)
     yield s
     s.close()
 
