@@ -50,8 +50,10 @@ WORKDIR /data
 VOLUME ["/data"]
 EXPOSE 8080
 
-# Liveness: the viser server answers plain HTTP GET / with 200 on its port.
-HEALTHCHECK --interval=30s --timeout=5s --start-period=120s --retries=3 \
-    CMD ["curl", "--fail", "--silent", "--show-error", "--output", "/dev/null", "http://127.0.0.1:8080/"]
+# Health: /healthz is 200 only when the planner worker reports (heartbeat) and a websocket to
+# the studio receives the whole session state, i.e. when a browser can actually use it (GET /
+# stays 200 even when every websocket is being closed). It needs no access token.
+HEALTHCHECK --interval=30s --timeout=10s --start-period=120s --retries=3 \
+    CMD ["curl", "--fail", "--silent", "--show-error", "--max-time", "8", "--output", "/dev/null", "http://127.0.0.1:8080/healthz"]
 
 CMD ["tsvec", "serve", "--headless", "--host", "0.0.0.0", "--port", "8080", "--data-dir", "/data"]

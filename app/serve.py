@@ -15,7 +15,9 @@ import sys
 import threading
 from pathlib import Path
 
-DEFAULT_DATA_DIR = "~/.local/share/tsvec"
+from app import defaults
+
+DEFAULT_DATA_DIR = defaults.STUDIO_DATA_DIR
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,9 +45,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--data-dir",
         default=os.environ.get("TSVEC_STUDIO_DATA_DIR", DEFAULT_DATA_DIR),
-        help="working folder: scene/SDF caches (cache/), uploads (uploads/), the JAX "
-        "compilation cache (jax_cache/); benchmark scenes are also looked for in "
-        "DATA_DIR/benchmark_scenes (default ~/.local/share/tsvec) [env TSVEC_STUDIO_DATA_DIR]",
+        help="working folder: uploads (uploads/), results (results/), status.json; "
+        "benchmark scenes are also looked for in DATA_DIR/benchmark_scenes "
+        "(default ~/.local/share/tsvec) [env TSVEC_STUDIO_DATA_DIR]",
+    )
+    p.add_argument(
+        "--cache-dir",
+        default=None,
+        help="scene/SDF caches, shared with tsvec plan and tsvec bench; the JAX compilation "
+        f"cache is its jax/ folder [env TSVEC_CACHE_DIR, TSVEC_JAX_CACHE] (default "
+        f"{defaults.cache_dir()})",
     )
     p.add_argument(
         "--headless",
@@ -97,6 +106,22 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=float(os.environ.get("TSVEC_MAX_UPLOAD_MB", "50")),
         help="largest mesh upload accepted, in MB (default 50) [env TSVEC_MAX_UPLOAD_MB]",
+    )
+    p.add_argument(
+        "--token",
+        default=os.environ.get("TSVEC_TOKEN") or None,
+        help="access token browsers must present once (open http://HOST:PORT/?token=TOKEN; "
+        "it is then kept in a cookie). Required for any non-loopback --host: a random one is "
+        "generated and printed when not given; optional on 127.0.0.1 [env TSVEC_TOKEN]",
+    )
+    p.add_argument(
+        "--allow-origin",
+        action="append",
+        default=[o for o in os.environ.get("TSVEC_ALLOW_ORIGINS", "").split(",") if o.strip()],
+        metavar="ORIGIN",
+        help="a browser origin allowed besides the studio's own address, e.g. the public "
+        "https://studio.example.org of a reverse proxy (repeatable) "
+        "[env TSVEC_ALLOW_ORIGINS, comma-separated]",
     )
     p.add_argument(
         "--no-warmup",
@@ -193,17 +218,11 @@ def _setup_logging(verbose: bool, fmt: str = "text") -> None:
         logging.getLogger(noisy).setLevel(logging.DEBUG if verbose else logging.WARNING)
 
 
-def _enable_jax_cache(data_dir: Path) -> None:
-    """Persistent XLA compilation cache (``$TSVEC_JAX_CACHE`` or DATA_DIR/jax_cache): the second
-    start compiles much less."""
-    try:
-        import jax
-
-        cache = os.environ.get("TSVEC_JAX_CACHE") or str(data_dir / "jax_cache")
-        jax.config.update("jax_compilation_cache_dir", cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    except Exception as e:  # an old jax without these options: run without the cache
-        logging.getLogger("tsvec.serve").warning("no JAX compilation cache: %s", e)
+def _enable_jax_cache(cache_dir: Path) -> None:
+    """Persistent XLA compilation cache (``$TSVEC_JAX_CACHE`` or CACHE_DIR/jax, the one
+    ``tsvec plan`` and ``tsvec bench`` use): the second start compiles much less."""
+    if defaults.enable_jax_cache(defaults.jax_cache_dir(cache_dir)) is None:
+        logging.getLogger("tsvec.serve").warning("no JAX compilation cache in this JAX")
 
 
 def _make_studio(Studio, StudioOptions, data_dir: Path, args, scene_cfg, sdf_cfg):
@@ -218,6 +237,9 @@ def _make_studio(Studio, StudioOptions, data_dir: Path, args, scene_cfg, sdf_cfg
             initial_scene=args.scene,
             warmup=not args.no_warmup,
             max_runs=args.max_runs,
+            cache_dir=Path(args.cache_dir).expanduser() if args.cache_dir else None,
+            token=args.token,
+            allow_origins=tuple(args.allow_origin),
         )
     )
 
@@ -249,7 +271,15 @@ def serve_main(argv: list[str] | None = None) -> int:
     if not args.host.strip():
         print("tsvec serve: --host is empty", file=sys.stderr)
         return 2
-    _enable_jax_cache(data_dir)
+    from app.studio.access import AccessPolicy
+
+    try:  # checked here so that a bad --token / --allow-origin is one line, not a traceback
+        AccessPolicy.create(args.host, 0, args.token, args.allow_origin)
+    except ValueError as e:
+        print(f"tsvec serve: {e}", file=sys.stderr)
+        return 2
+    cache_dir = Path(args.cache_dir).expanduser() if args.cache_dir else defaults.cache_dir()
+    _enable_jax_cache(cache_dir)
 
     import dataclasses
 
@@ -277,25 +307,33 @@ def serve_main(argv: list[str] | None = None) -> int:
     if banner.getvalue().strip():
         log.debug("viser banner: %s", " ".join(banner.getvalue().split()))
     if log_format == "text":
-        print(f"tsvec studio running at {studio.url}  (data: {data_dir}; Ctrl+C stops)", flush=True)
+        print(
+            f"tsvec studio running at {studio.access_url}  (data: {data_dir}; Ctrl+C stops)",
+            flush=True,
+        )
     log.info(
         "listening",
         extra={
             "event": "listening",
-            "url": studio.url,
+            "url": studio.access_url,
             "host": args.host,
             "port": studio.port,
             "data_dir": str(data_dir),
             "pid": os.getpid(),
         },
     )
-    if args.host in ("0.0.0.0", "::", ""):
-        log.warning("listening on all interfaces: anyone who can reach this port can use it")
+    if studio.access.token is not None and not args.token:
+        log.warning(
+            "listening on %s: browsers need the access token in the printed address (set "
+            "--token / TSVEC_TOKEN to choose a stable one)",
+            args.host,
+            extra={"event": "token_generated"},
+        )
     if not args.headless:
         try:
             import webbrowser
 
-            webbrowser.open(studio.url)
+            webbrowser.open(studio.access_url)
         except Exception:
             pass
 

@@ -28,13 +28,24 @@ def decode_frame(raw: bytes) -> list[dict[str, Any]]:
 class ViserWsClient:
     """One websocket client of a viser server (a reader thread stores what arrives)."""
 
-    def __init__(self, port: int, host: str = "127.0.0.1", timeout: float = 10.0) -> None:
+    def __init__(
+        self,
+        port: int,
+        host: str = "127.0.0.1",
+        timeout: float = 10.0,
+        *,
+        origin: str | None = None,
+        headers: dict[str, str] | None = None,
+        path: str = "",
+    ) -> None:
         self.ws = connect(
-            f"ws://{host}:{port}",
+            f"ws://{host}:{port}{path}",
             subprotocols=[f"viser-v{viser.__version__}"],
             max_size=None,
             open_timeout=timeout,
             close_timeout=2,
+            origin=origin,
+            additional_headers=headers,
         )
         self.gui: dict[str, dict[str, Any]] = {}
         self.notifications: list[dict[str, Any]] = []

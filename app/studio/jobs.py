@@ -140,9 +140,15 @@ def load_scene(
     t0 = time.monotonic()
     if source.kind == "benchmark":
         ctx.progress(f"Preparing benchmark scene '{source.name}' (eigenbasis, neighbour grid)…")
-        data_dir = source.path.parents[1] if source.path is not None else None
+        from app.scenes import benchmark_data_dir, mesh_data_dir
+
+        data_dir = source.path.parents[1] if source.path is not None else benchmark_data_dir()
         scene = load_benchmark_scene(
-            source.name, data_dir=data_dir, config=scene_config, cache_dir=cache_dir
+            source.name,
+            data_dir=data_dir,
+            mesh_dir=mesh_data_dir(data_dir),
+            config=scene_config,
+            cache_dir=cache_dir,
         )
         roi_from_file = True
     else:
@@ -206,8 +212,13 @@ def validate_request(req: PlanRequest, n_points: int) -> None:
         raise TsvecInputError(f"method '{req.method}' is not one of {', '.join(METHODS)}")
     for name, (lo, hi) in PLAN_PARAM_LIMITS.items():
         v = getattr(req, name)
-        if not (np.isfinite(v) and lo <= v <= hi):
-            raise TsvecInputError(f"{name}={v!r} must be in [{lo:g}, {hi:g}]")
+        try:  # float(): a huge int (10**300) or a string must not raise TypeError here
+            ok = not isinstance(v, bool) and bool(np.isfinite(float(v))) and lo <= v <= hi
+        except (TypeError, ValueError, OverflowError):
+            ok = False
+        if not ok:
+            shown = repr(v) if len(repr(v)) <= 30 else repr(v)[:20] + "…"
+            raise TsvecInputError(f"{name}={shown} must be in [{lo:g}, {hi:g}]")
     if req.n_particles * req.steps > MAX_POSES:
         raise TsvecInputError(
             f"n_particles × steps = {req.n_particles} × {req.steps} is over {MAX_POSES} poses: "

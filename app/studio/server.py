@@ -20,9 +20,11 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hmac
 import json
 import logging
 import os
+import secrets
 import tempfile
 import threading
 import time
@@ -34,9 +36,11 @@ from typing import Any
 import numpy as np
 import viser
 
+from app import defaults
 from tsvec_core._errors import TsvecInputError
 
 from . import draw
+from .access import AccessPolicy
 from .catalog import (
     DEFAULT_UPLOAD_CAP_MB,
     STATIC_MESH_DIR,
@@ -47,6 +51,8 @@ from .catalog import (
     safe_upload_name,
     store_upload,
 )
+from .fields import FieldError, Rule, check_value, plan_field_rule, scene_field_rule, weight_rule
+from .fields import show as show_value
 from .jobs import (
     LiveSnapshot,
     PlanRequest,
@@ -60,6 +66,14 @@ from .jobs import (
 )
 from .painting import ROI_THRESHOLD, CameraView, RoiEditor, SurfacePicker
 from .results import ResultStore, restore_run, run_files, write_atomic
+from .viser_hooks import (
+    gated_serve,
+    gui_input_handle,
+    gui_update_message,
+    install_gui_gate,
+    probe_websocket,
+    send_to_client,
+)
 from .worker import JobEvent, Worker, describe_exception
 
 log = logging.getLogger("tsvec.studio")
@@ -75,8 +89,10 @@ class StudioOptions:
     """How to run the studio.
 
     Attributes:
-        data_dir: working folder: ``cache/`` (scene + SDF caches), ``uploads/``, ``jax_cache/``;
-            later ``results/``.
+        data_dir: working folder: ``uploads/``, ``results/``, ``status.json``.
+        cache_dir: scene + SDF caches; None = the folder ``tsvec plan`` and ``tsvec bench`` use
+            too (:func:`app.defaults.cache_dir`), so a scene prepared by one is not prepared
+            again by the other.
         host, port: where to listen (port 0 picks a free port).
         scene_config, sdf_config: core preparation settings (None: the core's defaults).
         upload_cap_mb: largest accepted upload.
@@ -93,6 +109,11 @@ class StudioOptions:
         persist: write every finished run to ``data_dir/results/`` (see app/studio/results.py).
         heartbeat_s: period of ``data_dir/status.json`` (worker liveness for health checks;
             0 disables it).
+        token: access token (app/studio/access.py); None: none on a loopback bind, a fresh
+            random one on any other bind (``Studio.access_url`` carries it).
+        allow_origins: browser origins allowed besides the studio's own (reverse proxies).
+        worker_stall_s: ``/healthz`` fails when a job has not reported for this long.
+        health_timeout_s: how long ``/healthz`` waits for its own websocket's full state.
     """
 
     data_dir: Path
@@ -111,6 +132,11 @@ class StudioOptions:
     max_runs_mb: float = 1024.0
     persist: bool = True
     heartbeat_s: float = 5.0
+    token: str | None = None
+    allow_origins: tuple[str, ...] = ()
+    worker_stall_s: float = 900.0
+    health_timeout_s: float = 4.0
+    cache_dir: Path | None = None
 
 
 class Studio:
@@ -119,7 +145,7 @@ class Studio:
     def __init__(self, options: StudioOptions) -> None:
         self.options = options
         self.data_dir = Path(options.data_dir).expanduser().resolve()
-        self.cache_dir = self.data_dir / "cache"
+        self.cache_dir = Path(options.cache_dir or defaults.cache_dir()).expanduser().resolve()
         self.upload_dir = self.data_dir / "uploads"
         for d in (self.cache_dir, self.upload_dir):
             d.mkdir(parents=True, exist_ok=True)
@@ -156,12 +182,28 @@ class Studio:
             ResultStore(self.data_dir / "results") if options.persist else None
         )
 
-        self.server = viser.ViserServer(
-            host=options.host, port=options.port, label=options.label, verbose=False
+        # Access control sits in front of viser's HTTP/websocket handshake (see viser_hooks).
+        self.access = AccessPolicy.create(
+            options.host, options.port, options.token, options.allow_origins
         )
+        self._probe_secret = secrets.token_urlsafe(24)  # /healthz's own websocket
+        self._rules: dict[int, Rule] = {}  # id(handle) -> the core's check
+        with gated_serve(self._http_gate) as installed:
+            self.server = viser.ViserServer(
+                host=options.host, port=options.port, label=options.label, verbose=False
+            )
+        if not installed:
+            self.server.stop()
+            raise RuntimeError(
+                "the installed viser does not start its server through websockets' serve(): "
+                "the studio's access control could not be installed"
+            )
+        self.access = self.access.with_port(self.port)
         self.server.gui.configure_theme(control_width="large", dark_mode=False)
         self.worker = Worker(self._on_event)
         self._build_gui()
+        self._register_rules()
+        install_gui_gate(self.server, self._accept_gui_update)
         self._register_pointer()
         self.server.on_client_connect(self._on_connect)
         self._limit_uploads()
@@ -185,8 +227,16 @@ class Studio:
     @property
     def url(self) -> str:
         host = self.options.host
-        shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+        shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+        if ":" in shown and not shown.startswith("["):
+            shown = f"[{shown}]"
         return f"http://{shown}:{self.port}"
+
+    @property
+    def access_url(self) -> str:
+        """The address to open in a browser (with ``?token=`` when the studio needs one)."""
+        token = self.access.token
+        return self.url + (f"/?token={token}" if token else "")
 
     def close(self) -> None:
         self._closed.set()
@@ -327,7 +377,7 @@ class Studio:
             self._preset = gui.add_button_group("Preset", ("Fast (CPU)", "Paper settings"))
             self._n_particles = gui.add_number("Particles", 8, min=1, max=512, step=1)
             self._iters = gui.add_number("Iterations", 100, min=1, max=100_000, step=10)
-            self._steps = gui.add_number("Steps T", 100, min=3, max=2000, step=10)
+            self._steps = gui.add_number("Steps T", defaults.steps(), min=3, max=2000, step=10)
             self._kernel = gui.add_number("Kernel length", 0.05, min=1e-6, max=10.0, step=0.005)
             self._step = gui.add_number("Step size", 0.1, min=1e-8, max=100.0, step=0.01)
             self._seed = gui.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
@@ -391,8 +441,8 @@ class Studio:
         self._wire_callbacks()
 
     def _apply_plan_defaults(self, d: dict[str, Any]) -> None:
-        """Fill the Plan tab from the fast preset, then from explicit overrides."""
-        self._apply_preset("fast")
+        """Fill the Plan tab from the default preset, then from explicit overrides."""
+        self._apply_preset(defaults.PRESET)
         fields = {
             "method": self._method_dd,
             "n_particles": self._n_particles,
@@ -411,10 +461,8 @@ class Studio:
                 self._w[k].value = v
 
     def _apply_preset(self, which: str) -> None:
-        from tsvec_core._plan import PlanConfig
-
         method = self._method_dd.value
-        cfg = PlanConfig.paper(method) if which == "paper" else PlanConfig.fast(method)
+        cfg = defaults.plan_config(method, which)
         for name, handle in (
             ("n_particles", self._n_particles),
             ("iters", self._iters),
@@ -426,8 +474,7 @@ class Studio:
         ):
             if hasattr(cfg, name):
                 handle.value = getattr(cfg, name)
-        steps = getattr(cfg, "steps", None)
-        self._steps.value = int(steps) if steps else (200 if which == "paper" else 100)
+        self._steps.value = defaults.steps(which)  # the same T as `tsvec plan --preset`
 
     # ================================================================== callbacks =============
     def _wire_callbacks(self) -> None:
@@ -1531,6 +1578,167 @@ class Studio:
         ws.register_handler(_messages.FileTransferStartUpload, on_start)
         ws.register_handler(_messages.FileTransferPart, on_part)
 
+    # ======================================================== access, GUI values, health ======
+    def _http_gate(self, connection, request):
+        """Every HTTP request and websocket handshake, before viser sees it (event loop thread).
+
+        Returns None to let viser serve it, an HTTP response to refuse / redirect it, or a
+        coroutine (``/healthz``)."""
+        import http as _http
+
+        from websockets.datastructures import Headers
+        from websockets.http11 import Response
+
+        headers = request.headers
+        websocket = str(headers.get("Upgrade", "")).lower() == "websocket"
+        route = request.path.partition("?")[0]
+        probe = list(headers.get_all("X-Tsvec-Probe"))
+        if websocket and probe and hmac.compare_digest(probe[0], self._probe_secret):
+            return None  # /healthz's own probe (the secret never leaves this process)
+        if not websocket and route in ("/healthz", "/healthz/"):
+            hosts = list(headers.get_all("Host"))
+            if len(hosts) != 1 or not self.access.host_ok(hosts[0]):
+                return connection.respond(_http.HTTPStatus.FORBIDDEN, "Host not allowed\n")
+            return self._healthz()
+        d = self.access.check(request.path, headers, websocket=websocket)
+        if d.allowed:
+            return None
+        log.log(
+            logging.DEBUG if d.location else logging.WARNING,
+            "refused %s %s: %s",
+            "websocket" if websocket else "GET",
+            route[:80],
+            d.message,
+            extra={"event": "access_refused" if not d.location else "token_accepted",
+                   "status": int(d.status), "websocket": websocket},
+        )  # fmt: skip
+        body = (d.message + "\n").encode()
+        h = Headers(
+            [
+                ("Content-Type", "text/plain; charset=utf-8"),
+                ("Content-Length", str(len(body))),
+                ("Cache-Control", "no-store"),
+                ("Connection", "close"),
+            ]
+        )
+        if d.set_cookie:
+            h["Set-Cookie"] = d.set_cookie
+        if d.location:
+            h["Location"] = d.location
+        return Response(int(d.status), d.status.phrase, h, body)
+
+    def health_problems(self) -> list[str]:
+        """Why the studio cannot serve right now (empty: healthy), apart from the websocket."""
+        problems = []
+        if not self.worker.alive:
+            problems.append("worker: the planner thread is not running")
+        else:
+            age = self.worker.heartbeat_age()
+            if age > float(self.options.worker_stall_s):
+                problems.append(f"worker: no progress report for {age:.0f} s (wedged)")
+        if not self._pump.is_alive():
+            problems.append("pump: the live-drawing thread is not running")
+        return problems
+
+    async def _healthz(self):
+        """``GET /healthz``: 200 when the worker reports and a websocket receives the whole
+        state (what a browser needs), else 503; JSON either way."""
+        from websockets.datastructures import Headers
+        from websockets.http11 import Response
+
+        problems = self.health_problems()
+        ws_error = await probe_websocket(
+            self.port, {"X-Tsvec-Probe": self._probe_secret}, self.options.health_timeout_s
+        )
+        if ws_error:
+            problems.append(ws_error)
+        cur = self.worker.current()
+        doc = {
+            "ok": not problems,
+            "problems": problems,
+            "worker_alive": bool(self.worker.alive),
+            "worker_heartbeat_age_s": round(self.worker.heartbeat_age(), 1),
+            "job": None if cur is None else cur[1],
+            "websocket": "ok" if not ws_error else "failed",
+        }
+        if problems:
+            log.warning("health check failed: %s", "; ".join(problems),
+                        extra={"event": "health_failed"})  # fmt: skip
+        body = (json.dumps(doc) + "\n").encode()
+        h = Headers(
+            [
+                ("Content-Type", "application/json"),
+                ("Content-Length", str(len(body))),
+                ("Cache-Control", "no-store"),
+                ("Connection", "close"),
+            ]
+        )
+        status = 200 if not problems else 503
+        return Response(status, "OK" if status == 200 else "Service Unavailable", h, body)
+
+    def _register_rules(self) -> None:
+        """The core's checks for the fields that have a meaning in the core (fields.py)."""
+        method = lambda: str(self._method_dd.value)  # noqa: E731 - read when a value arrives
+        for name, h in (
+            ("n_particles", self._n_particles),
+            ("iters", self._iters),
+            ("steps", self._steps),
+            ("kernel_length", self._kernel),
+            ("step", self._step),
+            ("seed", self._seed),
+            ("init_noise", self._init_noise),
+            ("report_every", self._report_every),
+        ):
+            self._rules[id(h)] = plan_field_rule(name, method)
+        for k, h in self._w.items():
+            self._rules[id(h)] = weight_rule(k)
+        self._rules[id(self._npts_num)] = scene_field_rule("n_points")
+        self._rules[id(self._neig_num)] = scene_field_rule("n_eig")
+        self._rules[id(self._sdf_steps_num)] = scene_field_rule("sdf_steps")
+
+    def _accept_gui_update(self, client_id: int, message) -> bool:
+        """A GUI value from a browser, before viser stores or echoes it (event loop thread).
+
+        Refused values are not stored: the sender's widget gets the current value back and a
+        one-line notification; every other browser never sees them."""
+        updates = message.updates
+        handle = gui_input_handle(self.server, message.uuid)
+        if handle is None:
+            return True  # viser ignores unknown widgets
+        label = str(getattr(handle, "label", "") or "value")
+        if not isinstance(updates, dict) or set(updates) != {"value"}:
+            # The web client only ever sends {"value": …}; anything else is not a browser.
+            log.warning("refused GUI update of %r with fields %s", label,
+                        sorted(map(str, updates))[:5] if isinstance(updates, dict) else "?",
+                        extra={"event": "gui_refused", "client": client_id})  # fmt: skip
+            return False
+        value = updates["value"]
+        try:
+            updates["value"] = check_value(handle, value, self._rules.get(id(handle)))
+            return True
+        except FieldError as e:
+            reason = str(e)
+        except Exception as e:  # a check must never break the event loop
+            log.error("checking %r failed:\n%s", label, traceback.format_exc())
+            reason = describe_exception(e)
+        old = handle.value
+        if not isinstance(handle, viser.GuiButtonHandle | viser.GuiUploadButtonHandle):
+            try:
+                send_to_client(
+                    self.server, client_id, gui_update_message(message.uuid, {"value": old})
+                )
+            except Exception:
+                log.exception("restoring %r in client %s", label, client_id)
+        kept = "" if isinstance(handle, viser.GuiButtonHandle | viser.GuiUploadButtonHandle) else (
+            f"; kept {show_value(old)}"
+        )  # fmt: skip
+        client = self.server.get_clients().get(client_id)
+        if client is not None:  # (None would notify every browser)
+            self.notify("Value refused", f"{label}: {reason}{kept}", error=True, client=client)
+        else:
+            log.warning("refused %r from client %s: %s", label, client_id, reason)
+        return False
+
     def health(self) -> dict[str, Any]:
         """What ``data_dir/status.json`` holds: worker liveness, current job, clients, runs."""
         cur = self.worker.current()
@@ -1542,6 +1750,7 @@ class Studio:
             "pid": os.getpid(),
             "url": self.url,
             "worker_alive": bool(self.worker.alive),
+            "worker_heartbeat_age_s": round(self.worker.heartbeat_age(), 1),
             "job": None if cur is None else {"id": cur[0], "slot": cur[1], "title": cur[2]},
             "clients": len(self.server.get_clients()),
             "scene": None if p is None else str(p.scene.name),

@@ -76,6 +76,7 @@ class JobContext:
     @property
     def cancelled(self) -> bool:
         """True once a newer request, :meth:`Worker.cancel` or shutdown asked this job to stop."""
+        self._worker._beat()  # a job that looks at its flag is alive (see heartbeat_age)
         return self._job.cancel.is_set()
 
     def check_cancelled(self) -> None:
@@ -85,6 +86,7 @@ class JobContext:
 
     def progress(self, message: str = "", fraction: float | None = None, payload: Any = None):
         """Publish a progress event (cheap; the listener should only store it)."""
+        self._worker._beat()
         self._worker._emit(
             self._job, "progress", payload=payload, message=message, fraction=fraction
         )
@@ -118,6 +120,7 @@ class Worker:
         self._ids = itertools.count(1)
         self._stop = False
         self._thread: threading.Thread | None = None
+        self._last_beat = time.monotonic()
         self._ensure_thread()
 
     # ---- public --------------------------------------------------------------------------
@@ -205,6 +208,15 @@ class Worker:
     def alive(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
+    def heartbeat_age(self) -> float:
+        """Seconds since the worker last showed life: it beats every second while idle and
+        whenever the running job reports progress or checks its cancel flag. A large age with
+        a job running means that job is stuck (health checks use it)."""
+        return max(0.0, time.monotonic() - self._last_beat)
+
+    def _beat(self) -> None:
+        self._last_beat = time.monotonic()
+
     # ---- internals -----------------------------------------------------------------------
     def _ensure_thread(self) -> None:
         with self._cond:
@@ -228,11 +240,13 @@ class Worker:
             try:
                 with self._cond:
                     while not self._pending and not self._stop:
-                        self._cond.wait()
+                        self._beat()
+                        self._cond.wait(1.0)
                     if self._stop:
                         return
                     job = self._pending.pop(0)
                     self._current = job
+                    self._beat()
                 self._run(job)
             except BaseException:  # noqa: BLE001 - the loop must survive anything a job does
                 log.exception("studio worker loop error (continuing)")
