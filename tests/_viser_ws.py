@@ -50,6 +50,8 @@ class ViserWsClient:
         self.gui: dict[str, dict[str, Any]] = {}
         self.notifications: list[dict[str, Any]] = []
         self.scene_nodes: set[str] = set()
+        self.updates: list[tuple[str, dict[str, Any]]] = []  # every GuiUpdateMessage received
+        self.replay_done = threading.Event()  # the server's initial state has fully arrived
         self.n_frames = 0
         self.n_messages = 0
         self.error: BaseException | None = None
@@ -102,6 +104,10 @@ class ViserWsClient:
                 self.n_messages += len(msgs)
                 for m in msgs:
                     t = str(m.get("type", ""))
+                    if t == "GuiUpdateMessage":
+                        self.updates.append((m.get("uuid"), dict(m.get("updates", {}))))
+                    elif t == "ReplayDoneMessage":
+                        self.replay_done.set()
                     if t.startswith("Gui") and "uuid" in m and isinstance(m.get("props"), dict):
                         self.gui[m["uuid"]] = m
                     elif t == "GuiUpdateMessage" and m.get("uuid") in self.gui:

@@ -367,3 +367,124 @@ def test_corpus_is_deterministic():
     a = [(n, len(d)) for n, d, _ in bad_corpus()]
     b = [(n, len(d)) for n, d, _ in bad_corpus()]
     assert a == b and len(a) >= 200
+
+
+NUMBER_FIELDS = (
+    "Particles", "Iterations", "Steps T", "Kernel length", "Step size", "Seed", "smooth",
+    "align", "attach", "ergodic", "Init noise", "Update every (s)", "Longest side", "Points",
+    "Eigenfunctions", "SDF steps", "Point size", "Brush radius",
+)  # fmt: skip
+BAD_NUMBERS = (
+    1e300, -1e300, float("nan"), float("inf"), float("-inf"), 2**64 - 1, -(2**63), -5, -0.5,
+    "abc", "5", "", True, None, [1, 2], {"a": 1},
+)  # fmt: skip
+BAD_CHOICES = {
+    "Up axis": ("sideways", "", 3, None),
+    "Units": ("furlong", "M", 1.0),
+    "Method": ("magic", ["tsvec"]),
+    "Format": ("exe", "../json"),
+    "Point colors": (1, "Coverage!"),
+    "Mode": (None, "paint"),
+    "Radius in": ("km",),
+    "Edit": ("Explode", 0),
+    "Preset": ("Fastest",),
+    "Show mesh": ("yes", 1, None),
+    "Overlay all runs": ("true",),
+    "Plan": (False, "x", 1),
+    "Upload mesh": ({"name": "x.obj", "content": "AAAA"}, "x"),
+}
+
+
+def gui_fuzz_cases() -> list[tuple[str, object]]:
+    """``(widget label, value)`` pairs a browser must not be able to store."""
+    cases = [(label, v) for label in NUMBER_FIELDS for v in BAD_NUMBERS]
+    cases += [(label, v) for label, vs in BAD_CHOICES.items() for v in vs]
+    return cases
+
+
+def test_bad_gui_values_via_websocket(studio):
+    """Every number field gets 1e300, NaN, ±inf, huge ints, negatives, strings, bools, None,
+    lists; dropdowns, buttons and checkboxes get values that are not theirs. Nothing is stored
+    or echoed to the other browser, the sender's widget gets its value back with a one-line
+    message, nobody is disconnected, a new browser still gets the whole state, /healthz is 200
+    and a plan can still be submitted."""
+    import json as _json
+    import time
+    import urllib.request
+
+    from _viser_ws import ViserWsClient
+
+    cases = gui_fuzz_cases()
+    assert len(cases) >= 300, len(cases)
+    attacker, bystander = ViserWsClient(studio.port), ViserWsClient(studio.port)
+    try:
+        uuids = {label: attacker.uuid(label) for label, _ in cases}
+        handles = {
+            label: studio.server.gui._gui_input_handle_from_uuid[u] for label, u in uuids.items()
+        }
+        before = {label: h.value for label, h in handles.items()}
+        assert attacker.replay_done.wait(20) and bystander.replay_done.wait(20)
+        time.sleep(0.3)  # let server-side updates of the scene install settle
+        n_att0, n_by0 = len(attacker.notifications), len(bystander.notifications)
+        u_att0, u_by0 = len(attacker.updates), len(bystander.updates)
+        for label, value in cases:
+            attacker.set(label, value)
+        no_value = ("Plan", "Edit", "Preset", "Upload mesh")  # buttons hold no value to restore
+        expected_restores = {uuids[label] for label, _ in cases if label not in no_value}
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 30:
+            restored = {u for u, up in attacker.updates[u_att0:] if "value" in up}
+            if expected_restores <= restored and (
+                len(attacker.notifications) - n_att0 >= len(cases)
+            ):
+                break
+            time.sleep(0.1)
+        assert attacker.error is None and bystander.error is None
+        after = {label: h.value for label, h in handles.items()}
+        assert after == before, {k: (before[k], after[k]) for k in before if before[k] != after[k]}
+        # The sender got its old values back (and only those), the other browser nothing.
+        for u, up in attacker.updates[u_att0:]:
+            label = next((la for la, uu in uuids.items() if uu == u), None)
+            if label is not None and "value" in up:
+                assert up["value"] == before[label], (label, up)
+        assert expected_restores <= {u for u, _ in attacker.updates[u_att0:]}
+        assert not [u for u, _ in bystander.updates[u_by0:] if u in set(uuids.values())]
+        bodies = [n.get("props", {}).get("body", "") for n in attacker.notifications[n_att0:]]
+        assert len(bodies) >= len(cases), (len(bodies), len(cases))
+        for b in bodies:
+            _assert_clean_message(b, studio)
+        assert any("Seed: 1e+300 is outside [0, 2147483647]; kept" in b for b in bodies), bodies
+        assert any("Units: 'furlong' is not one of" in b for b in bodies)
+        assert len(bystander.notifications) == n_by0, "the other browser was told"
+        # A new browser gets the full state; health is fine; a valid value is echoed.
+        newcomer = ViserWsClient(studio.port)
+        try:
+            assert newcomer.value("Seed") == before["Seed"]
+            with urllib.request.urlopen(studio.url + "/healthz", timeout=20) as r:
+                assert r.status == 200 and _json.loads(r.read())["ok"]
+            attacker.set("Seed", 7)
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 10 and newcomer.value("Seed") != 7:
+                time.sleep(0.05)
+            assert studio._seed.value == 7 and newcomer.value("Seed") == 7
+        finally:
+            newcomer.close()
+            studio._seed.value = before["Seed"]
+        assert studio.worker.alive
+        studio.editor.set(np.ones(len(studio.editor.roi), np.float32))
+        studio.plan_request()  # the stored values still make a valid request
+        validate = __import__("app.studio.jobs", fromlist=["validate_request"]).validate_request
+        validate(studio.plan_request(), len(studio.prepared.scene.points))
+    finally:
+        attacker.close()
+        bystander.close()
+
+
+def test_validate_request_never_raises_type_errors(studio):
+    """Values that bypass the GUI (a script calling submit_plan) still get a clean message."""
+    base = studio.plan_request()
+    for field in ("n_particles", "iters", "steps", "kernel_length", "step", "init_noise"):
+        for v in (10**300, -(10**300), "abc", None, True, [1]):
+            with pytest.raises(TsvecInputError) as ei:
+                studio.submit_plan(dataclasses.replace(base, **{field: v}))
+            _assert_clean_message(str(ei.value), studio)

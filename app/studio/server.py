@@ -1722,16 +1722,20 @@ class Studio:
             log.error("checking %r failed:\n%s", label, traceback.format_exc())
             reason = describe_exception(e)
         old = handle.value
-        if not isinstance(handle, viser.GuiButtonHandle | viser.GuiUploadButtonHandle):
+        # Buttons (and button groups, upload buttons) hold no value the browser shows.
+        buttonlike = (
+            viser.GuiButtonHandle,
+            viser.GuiButtonGroupHandle,
+            viser.GuiUploadButtonHandle,
+        )
+        if not isinstance(handle, buttonlike):
             try:
                 send_to_client(
                     self.server, client_id, gui_update_message(message.uuid, {"value": old})
                 )
             except Exception:
                 log.exception("restoring %r in client %s", label, client_id)
-        kept = "" if isinstance(handle, viser.GuiButtonHandle | viser.GuiUploadButtonHandle) else (
-            f"; kept {show_value(old)}"
-        )  # fmt: skip
+        kept = "" if isinstance(handle, buttonlike) else f"; kept {show_value(old)}"
         client = self.server.get_clients().get(client_id)
         if client is not None:  # (None would notify every browser)
             self.notify("Value refused", f"{label}: {reason}{kept}", error=True, client=client)
