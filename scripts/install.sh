@@ -7,7 +7,8 @@
 #   scripts/install.sh [--ci] [--with-browser] [--extras LIST] [--editable]
 #                      [--system-only | --python-only] [--image] [--python PATH]
 #
-#   --ci            install the test tools too (extras "test,ipopt" instead of "ipopt")
+#   --ci            install the test tools and Ray too (extras "test,ipopt,cluster" instead of
+#                   "ipopt"; the Ray test of `tsvec bench --ray` runs in CI)
 #   --with-browser  also install Debian's chromium (the browser end-to-end tests drive it)
 #   --extras LIST   pip extras to install, comma separated (overrides --ci's choice)
 #   --editable      pip install -e (a development checkout) instead of a regular install
@@ -54,7 +55,7 @@ while [[ $# -gt 0 ]]; do
 done
 [[ $do_system -eq 1 || $do_python -eq 1 ]] || die "--system-only and --python-only exclude each other"
 if [[ -z "$extras" ]]; then
-    if [[ $ci -eq 1 ]]; then extras="test,ipopt"; else extras="ipopt"; fi
+    if [[ $ci -eq 1 ]]; then extras="test,ipopt,cluster"; else extras="ipopt"; fi
 fi
 
 # --- system packages (apt-get) ------------------------------------------------------------
@@ -127,6 +128,9 @@ PY
         || die "tsvec installed but does not import"
     if [[ ",$extras," == *",ipopt,"* ]]; then
         (cd / && "$python_bin" -c 'import cyipopt') || die "cyipopt installed but does not import"
+    fi
+    if [[ ",$extras," == *",cluster,"* ]]; then
+        (cd / && "$python_bin" -c 'import ray') || die "ray installed but does not import"
     fi
     log "python packages done"
 }

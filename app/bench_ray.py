@@ -1,0 +1,452 @@
+"""``tsvec bench --ray [ADDRESS]``: every (scene, method, seed) run as one Ray task.
+
+Needs the optional extra ``tsvec[cluster]`` (Ray core; no dashboard). Without an address a local
+Ray is started on this machine (``--ray-workers K`` CPUs, default all); with one
+(``auto``, ``HOST:6379`` or ``ray://HOST:10001``) the runs go to that cluster. Layout of the work
+(docs/benchmark_cluster.md has the how-to and the measured speed-up):
+
+* **one preparation task per scene** (:func:`_prepare_task`): scene, basis and SDF
+  (:func:`app.bench.prepare_bench_scene`, which uses the worker's disk cache,
+  ``$TSVEC_CACHE_DIR`` or ``~/.cache/tsvec``), then one one-iteration plan per method, which fills
+  the persistent XLA cache (``--jax-cache``, default ``~/.cache/tsvec/jax`` on each worker)
+  so that the runs load compiled programs instead of compiling them side by side. The prepared
+  scene goes to the runs through Ray's **object store**: that needs no shared filesystem (a
+  worker node fetches it once, the workers on a node share it in memory). A shared cache
+  folder (``TSVEC_CACHE_DIR`` / ``--jax-cache`` on a network filesystem) additionally carries the
+  preparation and the compiled programs across nodes and across invocations;
+* **one task per run** (:func:`_run_task`) with its resource request (``--ray-cpus-per-run``,
+  default 1; ``--ray-gpus-per-run``, default 1 when the cluster has GPUs): it plans with the
+  settings the driver built with :func:`app.bench._plan_config` and returns the run's record,
+  history and trajectory — workers write nothing, so a cluster without a shared filesystem works;
+* **the driver** writes each run's files (:func:`app.bench.write_run`, the same ``--out`` layout
+  as the in-process path) as soon as its result arrives, so a finished run is on disk even if the
+  driver is killed later, and prints done / running / queued with an ETA. A failed task or a lost
+  worker is retried once by Ray (``max_retries=1``, ``retry_exceptions=True``); after that the run
+  gets a record with status ``failed`` (the table's dash, like a diverged run), and ``--resume``
+  runs it again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import math
+import os
+import socket
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app import bench
+
+INSTALL_HINT = (
+    "--ray needs Ray: pip install 'tsvec[cluster]' (or scripts/install.sh --extras ipopt,cluster)"
+)
+
+#: Environment of every Ray worker process (a cluster's workers do not inherit the driver's).
+WORKER_ENV = {
+    "OPENBLAS_NUM_THREADS": "1",
+    # Several runs may share a GPU (fractional --ray-gpus-per-run): no 75 % preallocation.
+    "XLA_PYTHON_CLIENT_PREALLOCATE": "false",
+}
+
+Key = tuple[str, str, int]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``--ray`` options of ``tsvec bench``."""
+    g = p.add_argument_group("Ray (optional extra tsvec[cluster], docs/benchmark_cluster.md)")
+    g.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        metavar="ADDRESS",
+        help="run every (scene, method, seed) as a Ray task: without ADDRESS on a local Ray, "
+        "else on the cluster at ADDRESS (auto, HOST:6379 or ray://HOST:10001)",
+    )
+    g.add_argument(
+        "--ray-workers",
+        type=int,
+        metavar="K",
+        help="local Ray only: CPUs it may use, i.e. K runs at once at 1 CPU per run "
+        "(default: all CPUs of this machine)",
+    )
+    g.add_argument(
+        "--ray-cpus-per-run", type=float, default=1.0, metavar="C", help="CPUs per run (1)"
+    )
+    g.add_argument(
+        "--ray-gpus-per-run",
+        type=float,
+        metavar="G",
+        help="GPUs per run (default: 1 when the cluster has GPUs, else 0)",
+    )
+
+
+def options_from_args(args: argparse.Namespace) -> dict[str, Any] | None:
+    """``run_on_ray`` keyword arguments from parsed options; None without ``--ray``."""
+    from tsvec_core import TsvecInputError
+
+    if args.ray is None:
+        for opt in ("ray_workers", "ray_gpus_per_run"):
+            if getattr(args, opt) is not None:
+                raise TsvecInputError(f"--{opt.replace('_', '-')} needs --ray")
+        return None
+    require_ray()
+    if args.ray_workers is not None:
+        if args.ray_workers < 1:
+            raise TsvecInputError("--ray-workers must be >= 1")
+        if args.ray != "local":
+            raise TsvecInputError("--ray-workers is for a local Ray; a cluster has its workers")
+    if not args.ray_cpus_per_run > 0:
+        raise TsvecInputError("--ray-cpus-per-run must be > 0")
+    if args.ray_gpus_per_run is not None and not args.ray_gpus_per_run >= 0:
+        raise TsvecInputError("--ray-gpus-per-run must be >= 0")
+    return dict(
+        address=None if args.ray == "local" else args.ray,
+        workers=args.ray_workers,
+        cpus_per_run=float(args.ray_cpus_per_run),
+        gpus_per_run=args.ray_gpus_per_run,
+        jax_cache=args.jax_cache,
+    )
+
+
+def require_ray():
+    """The ``ray`` module, or a one-line :class:`TsvecInputError` saying how to install it."""
+    from tsvec_core import TsvecInputError
+
+    try:
+        import ray
+    except ImportError:
+        raise TsvecInputError(INSTALL_HINT) from None
+    return ray
+
+
+# --------------------------------------------------------------------------- worker side
+
+#: (scene, method) pairs this worker process has run (compile-time column of the records).
+_COMPILED: set[tuple[str, str]] = set()
+
+
+def _worker_setup(jax_cache: str | None) -> str:
+    """Configure jax in a worker process; returns where the task runs (host:pid, backend)."""
+    import jax
+
+    bench.configure_jax(jax_cache)
+    return f"{socket.gethostname()}:{os.getpid()}:{jax.default_backend()}"
+
+
+def _prepare_task(
+    scene_name: str,
+    profile: bench.Profile,
+    steps: int,
+    data_dir: str | None,
+    warm_configs: list,
+    jax_cache: str | None,
+):
+    """Scene + SDF of one scene, and the XLA cache filled for its methods.
+
+    Returns (prepared scene or None, small info dict for the driver). An input error (unknown
+    scene, missing file) comes back as ``info["input_error"]`` instead of an exception, so that
+    Ray does not retry it and the driver stops with the one-line message.
+    """
+    from tsvec_core import TsvecInputError, plan
+
+    where = _worker_setup(jax_cache)
+    try:
+        prep = bench.prepare_bench_scene(
+            scene_name, profile=profile, steps=steps, data_dir=data_dir
+        )
+    except TsvecInputError as e:
+        return None, {"input_error": str(e)}
+    t0 = time.perf_counter()
+    for cfg in warm_configs:
+        # One iteration compiles every program of the method (init, chunk, snapshot, metrics);
+        # the chunk length is a traced argument, so the real runs reuse them.
+        plan(prep.problem, dataclasses.replace(cfg, iters=1, time_limit=None), units="unitless")
+    info = {
+        "line": prep.summary_line().rstrip("\n")
+        + f", compiled in {time.perf_counter() - t0:.1f} s",
+        "cloud": bench.cloud_arrays(prep.scene),
+        "info": prep.info(),
+        "units": prep.scene.units,
+        "where": where,
+    }
+    return prep, info
+
+
+def _run_task(prep: bench.PreparedScene, key: Key, cfg, tracker, jax_cache: str | None):
+    """One run on a worker: plan and return its :class:`app.bench.RunOutput` (writes nothing)."""
+    where = _worker_setup(jax_cache)
+    tracker.started.remote(key, where)
+
+    def on_progress(snap) -> None:
+        tracker.update.remote(key, int(snap.iteration), int(snap.total), float(np.min(snap.V)))
+
+    run = bench.execute_run(prep, key[1], key[2], cfg, compiled=_COMPILED, on_progress=on_progress)
+    run.record["worker"] = where
+    return run
+
+
+class _Tracker:
+    """Ray actor the run tasks report to: which runs started where, and their iteration."""
+
+    def __init__(self) -> None:
+        self.state: dict[Key, dict[str, Any]] = {}
+
+    def started(self, key: Key, where: str) -> None:
+        self.state[tuple(key)] = {"t0": time.time(), "where": where, "it": 0, "total": 0}
+
+    def update(self, key: Key, it: int, total: int, V: float) -> None:
+        s = self.state.get(tuple(key))
+        if s is not None:
+            s.update(it=it, total=total, V=V)
+
+    def snapshot(self) -> dict[Key, dict[str, Any]]:
+        now = time.time()
+        return {k: {**v, "elapsed": now - v["t0"]} for k, v in self.state.items()}
+
+
+# --------------------------------------------------------------------------- driver side
+
+
+class RayProgress:
+    """Status line: runs done / running / queued, the newest event, elapsed time and ETA.
+
+    ETA = (mean measured time of the finished runs of each method — the profile's estimate before
+    one finished — summed over queued runs, plus the rest of each running run) divided by the
+    number of runs the cluster runs at once.
+    """
+
+    def __init__(self, todo: list[Key], estimate: dict[str, float], slots: int, stream) -> None:
+        self.todo = list(todo)
+        self.estimate = dict(estimate)
+        self.slots = max(int(slots), 1)
+        self.stream = stream
+        self.t0 = time.perf_counter()
+        self.finished: set[Key] = set()
+        self.failed: set[Key] = set()
+        self.measured: dict[str, list[float]] = {}
+        self.running: dict[Key, dict[str, Any]] = {}
+        self.preparing = 0
+        self._last = 0.0
+
+    def _cost(self, method: str) -> float:
+        m = self.measured.get(method)
+        return float(np.mean(m)) if m else float(self.estimate.get(method, 30.0))
+
+    def counts(self) -> tuple[int, int, int]:
+        done = len(self.finished)
+        running = len([k for k in self.running if k not in self.finished])
+        return done, running, len(self.todo) - done - running
+
+    def eta(self) -> float:
+        rest = 0.0
+        for k in self.todo:
+            if k in self.finished:
+                continue
+            r = self.running.get(k)
+            rest += max(self._cost(k[1]) - (r["elapsed"] if r else 0.0), 0.0)
+        _, running, queued = self.counts()
+        return rest / max(min(self.slots, running + queued), 1)
+
+    def set_running(self, snapshot: dict[Key, dict[str, Any]]) -> None:
+        self.running = {tuple(k): v for k, v in snapshot.items()}
+
+    def finish(self, key: Key, seconds: float, V: float, status: str) -> None:
+        self.finished.add(key)
+        if status == "failed":
+            self.failed.add(key)
+        else:
+            self.measured.setdefault(key[1], []).append(seconds)
+        self.print(f"done {key[0]} {key[1]} s{key[2]} in {seconds:.1f} s, V={V:.4g} ({status})")
+
+    def print(self, msg: str = "", force: bool = True) -> None:
+        now = time.perf_counter()
+        if not force and now - self._last < 10.0:
+            return
+        self._last = now
+        done, running, queued = self.counts()
+        fail = f" ({len(self.failed)} failed)" if self.failed else ""
+        head = f"[ray] {done}/{len(self.todo)} done{fail}, {running} running, {queued} queued"
+        if self.preparing:
+            head += f" ({self.preparing} scenes preparing)"
+        if not msg:
+            cur = [
+                f"{k[0]} {k[1]} s{k[2]} {v['it']}/{v['total'] or '?'}"
+                for k, v in sorted(self.running.items())
+                if k not in self.finished
+            ]
+            msg = "running " + ", ".join(cur[:4]) + (" …" if len(cur) > 4 else "") if cur else ""
+        el = _fmt(now - self.t0)
+        self.stream.write(f"{head}: {msg} | elapsed {el}, ETA {_fmt(self.eta())}\n")
+        self.stream.flush()
+
+
+def _fmt(s: float) -> str:
+    return bench._fmt_s(s) if math.isfinite(s) else "?"
+
+
+def failed_record(key: Key, cfg, error: str, scene_info: dict[str, Any] | None) -> dict[str, Any]:
+    """Run record of a run that failed twice (or whose scene failed): NaN energies, the error."""
+    scene, method, seed = key
+    rec: dict[str, Any] = {
+        "scene": scene,
+        "method": method,
+        "seed": int(seed),
+        "deterministic": method in bench.SINGLE,
+        "status": "failed",
+        "failed": True,
+        "iterations": 0,
+        "time_s": 0.0,
+        "n_particles": int(cfg.n_particles),
+        "V_mean_particles": float("nan"),
+        "error": error,
+        "config": cfg.to_dict(),
+        "kernel_length": cfg.kernel_length,
+        "step": cfg.step,
+        "compile_s": 0.0,
+    }
+    for c in bench.TERMS + bench.COVERAGE + ("sdf_abs_max", "align_deg_max", "footprint_radius"):
+        rec[c] = float("nan")
+    if scene_info:
+        rec.update(scene_info["info"])
+        rec["units"] = scene_info["units"]
+    return rec
+
+
+def _init_ray(ray, address: str | None, workers: int | None) -> None:
+    kw: dict[str, Any] = dict(
+        runtime_env={"env_vars": WORKER_ENV},
+        log_to_driver=False,  # worker logs stay in Ray's session folder; the status line is ours
+        logging_level=logging.WARNING,
+        configure_logging=True,
+    )
+    if address is None:
+        ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False, **kw)
+    else:
+        ray.init(address=address, **kw)
+
+
+def run_on_ray(
+    todo: list[Key],
+    configs: dict[Key, Any],
+    *,
+    profile: bench.Profile,
+    out: Path,
+    steps: int,
+    data_dir: str | None,
+    stream,
+    address: str | None = None,
+    workers: int | None = None,
+    cpus_per_run: float = 1.0,
+    gpus_per_run: float | None = None,
+    jax_cache: str | None = None,
+    max_retries: int = 1,
+) -> None:
+    """Run ``todo`` as Ray tasks and write every result into ``out`` as it arrives.
+
+    Raises :class:`tsvec_core.TsvecInputError` (after cancelling the rest) when a scene cannot be
+    prepared because of its input (unknown name, missing file), like the in-process path.
+    """
+    from tsvec_core import TsvecInputError
+
+    ray = require_ray()
+    if not todo:
+        return
+    started_here = not ray.is_initialized()
+    if started_here:
+        _init_ray(ray, address, workers)
+    try:
+        res = ray.cluster_resources()
+        if gpus_per_run is None:
+            gpus_per_run = 1.0 if res.get("GPU", 0) > 0 else 0.0
+        slots = int(res.get("CPU", 1) // cpus_per_run)
+        if gpus_per_run > 0:
+            slots = min(slots, int(res.get("GPU", 0) // gpus_per_run))
+        if slots < 1:
+            raise TsvecInputError(
+                f"the Ray cluster has {res.get('CPU', 0):g} CPUs and {res.get('GPU', 0):g} GPUs: "
+                f"not enough for one run ({cpus_per_run:g} CPUs, {gpus_per_run:g} GPUs)"
+            )
+        where = address or f"local Ray, {res.get('CPU', 0):g} CPUs"
+        stream.write(
+            f"[ray] {len(todo)} runs on {where} ({cpus_per_run:g} CPU, {gpus_per_run:g} GPU per "
+            f"run: {slots} at once)\n"
+        )
+        opts = dict(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=max_retries)
+        prep_remote = ray.remote(_prepare_task).options(num_returns=2, **opts)
+        run_remote = ray.remote(_run_task).options(retry_exceptions=True, **opts)
+        tracker = ray.remote(_Tracker).options(num_cpus=0).remote()
+
+        by_scene: dict[str, list[Key]] = {}
+        for k in todo:
+            by_scene.setdefault(k[0], []).append(k)
+        info_refs: dict[Any, str] = {}
+        prep_refs: dict[str, Any] = {}
+        for scene, keys in by_scene.items():
+            warm = list({k[1]: configs[k] for k in keys}.values())  # one config per method
+            prep_ref, info_ref = prep_remote.remote(
+                scene, profile, steps, data_dir, warm, jax_cache
+            )
+            prep_refs[scene] = prep_ref
+            info_refs[info_ref] = scene
+        pending: dict[Any, Key] = {}
+        for k in todo:
+            pending[run_remote.remote(prep_refs[k[0]], k, configs[k], tracker, jax_cache)] = k
+
+        progress = RayProgress(todo, profile.estimate_s, slots, stream)
+        scene_info: dict[str, dict[str, Any]] = {}
+        while pending or info_refs:
+            refs = list(info_refs) + list(pending)
+            progress.preparing = len(info_refs)
+            ready, _ = ray.wait(refs, num_returns=len(refs), timeout=1.0)
+            for ref in ready:
+                if ref in info_refs:
+                    scene = info_refs.pop(ref)
+                    try:
+                        info = ray.get(ref)
+                    except ray.exceptions.RayError as e:
+                        # The dependent runs fail with the same error and are recorded below.
+                        progress.print(f"scene {scene}: preparation failed: {_short(e)}")
+                        continue
+                    if "input_error" in info:
+                        for r in list(pending) + list(info_refs):
+                            ray.cancel(r, force=True)
+                        raise TsvecInputError(info["input_error"])
+                    scene_info[scene] = info
+                    np.savez_compressed(
+                        out / "scenes" / f"{bench.scene_label(scene)}.npz", **info["cloud"]
+                    )
+                    progress.print(f"{info['line']} on {info['where']}")
+                    continue
+                key = pending.pop(ref)
+                try:
+                    run = ray.get(ref)
+                except ray.exceptions.RayError as e:
+                    rec = failed_record(key, configs[key], _short(e), scene_info.get(key[0]))
+                    bench.write_run(out, bench.RunOutput(key, rec, {}, None))
+                    progress.finish(key, 0.0, float("nan"), "failed")
+                    progress.print(f"{key[0]} {key[1]} s{key[2]} failed: {rec['error']}")
+                    continue
+                bench.write_run(out, run)
+                progress.finish(key, run.record["time_s"], run.record["V"], run.record["status"])
+            try:
+                progress.set_running(ray.get(tracker.snapshot.remote(), timeout=10.0))
+            except ray.exceptions.RayError:
+                pass  # the status line only; the results do not depend on the tracker
+            progress.print(force=False)
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _short(e: BaseException) -> str:
+    """One line for a Ray error: the innermost exception's type and message."""
+    cause = getattr(e, "cause", None)
+    base = cause if isinstance(cause, BaseException) else e
+    text = str(base).strip().splitlines()
+    msg = text[-1] if text else ""
+    return f"{type(base).__name__}: {msg}"[:300]
