@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 from collections.abc import Sequence
 
 USAGE = """usage: tsvec <command> [options]
@@ -34,19 +35,68 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def plan_parser() -> argparse.ArgumentParser:
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """Appends ``(default: X)`` to an option's help when it has a real default.
+
+    Unlike argparse's ArgumentDefaultsHelpFormatter it never prints ``(default: None)`` (an
+    option without a fixed default says in its help what happens) nor a second default after
+    a help text that already names one, and it leaves flags (``store_true``) alone.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        d = action.default
+        if d is None or d is argparse.SUPPRESS or isinstance(d, bool) or "default" in text:
+            return text
+        if not action.option_strings:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+def _preset_table() -> str:
+    """The fast / paper values of every method's settings, for ``tsvec plan --help``."""
     from tsvec_core import METHODS
 
+    from . import defaults
+
+    rows = [
+        f"presets (--preset {'|'.join(defaults.PRESETS)}; default {defaults.PRESET}), "
+        "each value as fast / paper:",
+        f"  steps T: {defaults.steps('fast')} / {defaults.steps('paper')} (every method)",
+    ]
+    for m in METHODS:
+        f, p = defaults.plan_config(m, "fast"), defaults.plan_config(m, "paper")
+        parts = [f"{f.iters} / {p.iters} iterations"]
+        if f.n_particles > 1 or p.n_particles > 1:
+            parts.insert(0, f"{f.n_particles} / {p.n_particles} particles")
+        if m in ("tsvec", "se"):
+            parts.append(f"step {f.step:g} / {p.step:g}, kernel length {f.kernel_length:g}")
+        if f.time_limit or p.time_limit:
+            parts.append(f"time limit {f.time_limit:g} / {p.time_limit:g} s")
+        rows.append(f"  {m}: {', '.join(parts)}")
+    return "\n".join(rows)
+
+
+def plan_parser() -> argparse.ArgumentParser:
+    from tsvec_core import METHODS, PlanConfig, Weights
+
+    from . import defaults
+    from .scenes import benchmark_data_dir
+
+    base = PlanConfig()
+    w = Weights()
     p = OneLineParser(
         prog="tsvec plan",
         description="Plan an ergodic coverage trajectory over a surface's painted region.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        epilog=_preset_table(),
+        formatter_class=lambda prog: _RawEpilogFormatter(prog, max_help_position=32),
     )
     p.add_argument(
         "--scene",
         required=True,
-        help="benchmark scene or built-in mesh NAME, or a "
-        "PATH to a mesh (OBJ/PLY/STL/OFF/GLB) or a colored PLY (ROI = green channel)",
+        help="a scene: builtin:NAME (built-in mesh), bench:NAME (benchmark scene), a bare NAME "
+        "(whichever exists; the benchmark scene when both do, and it says which), or a PATH to "
+        "a mesh (OBJ/PLY/STL/OFF/GLB) or a colored PLY (ROI = green channel)",
     )
     p.add_argument(
         "--mesh",
@@ -56,41 +106,106 @@ def plan_parser() -> argparse.ArgumentParser:
     p.add_argument("--roi", help="colored PLY with the same points whose green channel is the ROI")
     p.add_argument(
         "--data-dir",
-        help="benchmark scenes directory [env TSVEC_DATA_DIR; default "
-        "../shared/benchmark_scenes next to a checkout]",
+        help="benchmark scenes folder, or one with benchmark_scenes/ and meshes/ [env "
+        f"TSVEC_DATA_DIR] (default: {benchmark_data_dir() or 'none found'})",
     )
-    p.add_argument("--units", choices=("m", "mm", "unitless"), help="units of the file")
-    p.add_argument("--method", default="tsvec", choices=METHODS)
+    p.add_argument(
+        "--units",
+        choices=("m", "mm", "unitless"),
+        help="units of the file (default: the file's or built-in mesh's, else unitless)",
+    )
+    p.add_argument("--method", default=defaults.METHOD, choices=METHODS, help="planner")
     p.add_argument(
         "--preset",
-        default="paper",
-        choices=("paper", "fast"),
-        help="settings preset of the method; the options below override it",
+        default=defaults.PRESET,
+        choices=defaults.PRESETS,
+        help="settings preset of the method (values below); the options below override it",
     )
-    p.add_argument("--particles", type=int, help="particles (tsvec, se, batch-gn)")
-    p.add_argument("--iters", type=int, help="iterations (cap for gn, batch-gn, lbfgs, ipopt)")
-    p.add_argument("--steps", type=int, default=200, help="waypoints T")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--step-size", type=float, help="tsvec/se step size")
-    p.add_argument("--kernel-length", type=float, help="Stein kernel length l")
+    p.add_argument(
+        "--particles", type=int, help="particles of tsvec, se, batch-gn (default: the preset's)"
+    )
+    p.add_argument(
+        "--iters",
+        type=int,
+        help="iterations (a cap for gn, batch-gn, lbfgs, ipopt) (default: the preset's)",
+    )
+    p.add_argument("--steps", type=int, help="waypoints T (default: the preset's)")
+    p.add_argument("--seed", type=int, default=base.seed, help="seed of the initial noise")
+    p.add_argument("--step-size", type=float, help="tsvec/se step size (default: the preset's)")
+    p.add_argument(
+        "--kernel-length", type=float, help="Stein kernel length l (default: the preset's)"
+    )
     p.add_argument(
         "--kernel",
         choices=("timestep", "trajectory"),
-        help="Stein kernel: the paper's "
-        "per-waypoint sum, or the authors' code's whole-trajectory RBF (docs/benchmark.md)",
+        help="Stein kernel: the paper's per-waypoint sum, or the authors' code's "
+        "whole-trajectory RBF (docs/benchmark.md) (default: the preset's)",
     )
-    p.add_argument("--weights", help="w_s,w_a,w_f,w_e (default 5,3,3,0.1)")
+    p.add_argument(
+        "--weights",
+        help=f"w_s,w_a,w_f,w_e (default: {w.smooth:g},{w.align:g},{w.attach:g},{w.ergodic:g})",
+    )
     p.add_argument("--out", help="trajectory file to write (.json, .csv or .npz)")
     p.add_argument("--all-particles", action="store_true", help="store every particle (JSON/NPZ)")
-    p.add_argument("--cache-dir", help="scene/SDF cache [env TSVEC_CACHE_DIR; ~/.cache/tsvec]")
+    p.add_argument(
+        "--cache-dir",
+        help="scene/SDF caches, shared with tsvec serve and tsvec bench; the JAX compilation "
+        f"cache is its jax/ folder [env TSVEC_CACHE_DIR] (default: {defaults.cache_dir()})",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
+
+
+class _RawEpilogFormatter(DefaultsHelpFormatter):
+    """Keeps the epilog's line breaks (the preset table)."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        return "\n".join(indent + line for line in text.splitlines())
+
+
+class _PlanProgress:
+    """``tsvec plan``'s progress bar: "compiling…" until the first chunk returns, then a tqdm
+    bar whose rate and ETA count only the iterations after compilation (the first chunk's wall
+    time is mostly JIT compilation; counting it made the first ETA hours long)."""
+
+    def __init__(self, method: str, total: int, stream=None) -> None:
+        self.method, self.total = method, int(total)
+        self.stream = stream if stream is not None else sys.stderr
+        self.bar = None
+        self.t0 = time.perf_counter()
+        self.stream.write(f"{method}: compiling… (the first run only; cached afterwards)\n")
+        self.stream.flush()
+
+    def __call__(self, snap) -> None:
+        V = f"{float(snap.V[snap.best]):.4g}"
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.stream.write(
+                f"{self.method}: compiled and ran the first chunk in "
+                f"{time.perf_counter() - self.t0:.1f} s\n"
+            )
+            # ``initial``: tqdm's rate is (n - initial) / elapsed since here.
+            self.bar = tqdm(
+                total=self.total,
+                initial=int(snap.iteration),
+                desc=self.method,
+                unit="it",
+                file=self.stream,
+            )
+            self.bar.set_postfix(V=V)
+            return
+        self.bar.update(max(int(snap.iteration) - self.bar.n, 0))
+        self.bar.set_postfix(V=V)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def plan_main(argv: Sequence[str] | None = None) -> int:
     args = plan_parser().parse_args(argv)
     from tsvec_core import (
-        PlanConfig,
         TsvecInputError,
         Weights,
         make_trajectory,
@@ -98,8 +213,11 @@ def plan_main(argv: Sequence[str] | None = None) -> int:
         save_trajectory,
     )
 
+    from . import defaults
     from .scenes import resolve_scene, scene_problem
 
+    # The optimiser's compiled chunks are cached on disk, shared with the studio and the bench.
+    defaults.enable_jax_cache(defaults.jax_cache_dir(args.cache_dir))
     try:
         overrides = {
             k: v
@@ -112,8 +230,8 @@ def plan_main(argv: Sequence[str] | None = None) -> int:
             ).items()
             if v is not None
         }
-        preset = PlanConfig.paper if args.preset == "paper" else PlanConfig.fast
-        config = preset(args.method, **overrides)
+        config = defaults.plan_config(args.method, args.preset, **overrides)
+        steps = args.steps if args.steps is not None else defaults.steps(args.preset)
         weights = None
         if args.weights:
             parts = args.weights.split(",")
@@ -132,6 +250,7 @@ def plan_main(argv: Sequence[str] | None = None) -> int:
             data_dir=args.data_dir,
             units=args.units,
             cache_dir=args.cache_dir,
+            say=(lambda line: None) if args.quiet else (lambda line: print(line, file=sys.stderr)),
         )
         if not args.quiet:
             print(
@@ -140,7 +259,7 @@ def plan_main(argv: Sequence[str] | None = None) -> int:
                 file=sys.stderr,
             )
         problem, _, report = scene_problem(
-            scene, steps=args.steps, weights=weights, cache_dir=args.cache_dir
+            scene, steps=steps, weights=weights, cache_dir=args.cache_dir
         )
         if not args.quiet:
             how = "cached" if report.cached else f"{report.train_seconds:.1f} s"
@@ -149,21 +268,10 @@ def plan_main(argv: Sequence[str] | None = None) -> int:
                 f"{report.mean_normal_angle_deg:.1f} deg ({how})",
                 file=sys.stderr,
             )
-        bar = None
-        if not args.quiet:
-            from tqdm import tqdm
-
-            bar = tqdm(total=config.iters, desc=config.method, unit="it", file=sys.stderr)
-
-        def on_progress(snap):
-            if bar is not None:
-                bar.n = snap.iteration
-                bar.set_postfix(V=f"{float(snap.V[snap.best]):.4g}")
-                bar.refresh()
-
-        result = plan(problem, config, on_progress=on_progress, units=scene.units)
-        if bar is not None:
-            bar.close()
+        progress = None if args.quiet else _PlanProgress(config.method, config.iters)
+        result = plan(problem, config, on_progress=progress, units=scene.units)
+        if progress is not None:
+            progress.close()
     except TsvecInputError as exc:
         return _fail(str(exc))
     print(result.message)

@@ -41,7 +41,9 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 DEFAULT_BASE_URL = "https://raw.githubusercontent.com"
-DEFAULT_DATA_DIR = "~/.local/share/tsvec"
+from app import defaults  # noqa: E402  (the studio data folder is its default)
+
+DEFAULT_DATA_DIR = defaults.STUDIO_DATA_DIR
 
 _TSVEC = "JonasPflaume/tsvec/494cf536b7761eef755443e49fedf0618e57e3ac/ergodic_dataset"
 _BUNNY = "alecjacobson/common-3d-test-models/8a4f8642acaf43f9cd7b67858a1502e1055ef202/data"
@@ -475,7 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--data-dir",
-        default=os.environ.get("TSVEC_STUDIO_DATA_DIR", DEFAULT_DATA_DIR),
+        default=str(defaults.studio_data_dir()),
         help="data directory (the same as `tsvec serve --data-dir`) [env TSVEC_STUDIO_DATA_DIR]",
     )
     p.add_argument(

@@ -1,7 +1,9 @@
 """``tsvec data fetch`` against a local mirror on 127.0.0.1 (never the real internet).
 
 The mirror is a folder laid out by URL path (``/<owner>/<repo>/<commit>/<path>``) whose files
-link to the reference copies in ``../shared``; a small HTTP server in a thread serves it.
+link to the reference copies of the data set (``../shared`` or ``$TSVEC_DATA_DIR`` /
+``$TSVEC_MESH_DIR``, see tests/_data.py); a small HTTP server in a thread serves it. Tests that
+need the reference copies skip with a reason when they are absent.
 """
 
 from __future__ import annotations
@@ -18,23 +20,31 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 import pytest
+from _data import data_file, needs_files
 
 from app import data_fetch as df
 
-SHARED = Path(__file__).resolve().parents[1] / ".." / "shared"
-needs_shared = pytest.mark.skipif(
-    not (SHARED / "benchmark_scenes").is_dir() or not (SHARED / "meshes").is_dir(),
-    reason="../shared reference data not available",
+needs_shared = needs_files(
+    *(e.path for e in df.FILES),
+    "benchmark_scenes/spot/spot.obj",
+    what="reference copies of the data set",
 )
 
 
-def _upstream_copy(entry: df.DataFile) -> Path:
+def _ref(rel: str) -> Path:
+    """The reference copy of a data-set file (``benchmark_scenes/...`` or ``meshes/...``)."""
+    p = data_file(rel)
+    assert p is not None, rel
+    return p
+
+
+def _upstream_copy(entry: df.DataFile) -> Path | None:
     """The local file whose bytes equal the upstream file of ``entry``."""
     if entry.kind == "derived":
         # meshes/spot.obj comes from odedstein's spot.obj, the same blob as tsvec's spot.obj.
         assert entry.path == "meshes/spot.obj"
-        return SHARED / "benchmark_scenes" / "spot" / "spot.obj"
-    return SHARED / entry.path
+        return data_file("benchmark_scenes/spot/spot.obj")
+    return data_file(entry.path)
 
 
 class _Mirror:
@@ -77,7 +87,7 @@ def mirror(tmp_path: Path) -> Iterator[_Mirror]:
             dest = root / urlsplit(entry.url).path.lstrip("/")
             dest.parent.mkdir(parents=True, exist_ok=True)
             src = _upstream_copy(entry)
-            if src.exists():
+            if src is not None and src.exists():
                 os.symlink(src.resolve(), dest)
     m = _Mirror(root)
     yield m
@@ -96,7 +106,7 @@ def _part_files(root: Path) -> list[Path]:
 def test_table_matches_reference_copies():
     # Every sha256/size in the code equals our reference copy (generated ones included).
     for entry in df.FILES:
-        ref = SHARED / entry.path
+        ref = _ref(entry.path)
         assert ref.is_file(), entry.path
         assert ref.stat().st_size == entry.size, entry.path
         assert df.sha256_file(ref) == entry.sha256, entry.path
@@ -177,7 +187,7 @@ def test_derived_file_with_wrong_upstream_is_refused(mirror: _Mirror, tmp_path: 
     spot = next(e for e in df.FILES if e.path == "meshes/spot.obj")
     up = mirror.path_of(spot)
     up.unlink()
-    shutil.copyfile(SHARED / "meshes" / "spot.obj", up)
+    shutil.copyfile(_ref("meshes/spot.obj"), up)
     assert _run(tmp_path / "d", mirror.url, "--scene", "spot") == 1
     assert "meshes/spot.obj (upstream" in capsys.readouterr().err
     assert not (tmp_path / "d" / "meshes" / "spot.obj").exists()
@@ -216,7 +226,7 @@ def test_existing_bad_file_is_replaced_and_manual_file_verified(
     # A manual file the user placed: verified, not fetched.
     closed = data / "meshes" / "bunny_closed.obj"
     closed.parent.mkdir(parents=True)
-    shutil.copyfile(SHARED / "meshes" / "bunny_closed.obj", closed)
+    shutil.copyfile(_ref("meshes/bunny_closed.obj"), closed)
     assert _run(data, mirror.url, "--scene", "bunny") == 0
     out = capsys.readouterr().out
     assert "wrong checksum" in out

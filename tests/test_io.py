@@ -7,10 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from _data import DATA, MESHES, needs_files, needs_scene
 
 from tsvec_core._errors import TsvecInputError
 from tsvec_core._io import load_any, load_colored_ply, load_mesh, save_colored_ply
-from tsvec_core._scene import BENCHMARK_SCENES, benchmark_data_dir, mesh_data_dir
+from tsvec_core._scene import BENCHMARK_SCENES
 
 # ROI counts (green > 0.1) and point counts from ../shared/benchmark_scenes/README.md.
 README_COUNTS = {
@@ -23,14 +24,11 @@ README_COUNTS = {
     "torus": (29136, 3058, True),
 }
 
-DATA = benchmark_data_dir()
-needs_data = pytest.mark.skipif(not DATA.exists(), reason="benchmark data not available")
 
-
-@needs_data
-@pytest.mark.parametrize("name", sorted(README_COUNTS))
+@pytest.mark.parametrize("name", [pytest.param(n, marks=needs_scene(n)) for n in README_COUNTS])
 def test_benchmark_colored_ply_counts(name: str) -> None:
     n_pts, n_roi, has_normals = README_COUNTS[name]
+    assert DATA is not None
     c = load_colored_ply(DATA / BENCHMARK_SCENES[name][0])
     assert c.points.shape == (n_pts, 3) and c.points.dtype == np.float64
     assert c.roi.shape == (n_pts,)
@@ -42,34 +40,43 @@ def test_benchmark_colored_ply_counts(name: str) -> None:
     assert mesh is None and cloud is not None and len(cloud.points) == n_pts
 
 
-@needs_data
+@needs_files(
+    *(
+        f"benchmark_scenes/{r}"
+        for r in ("cylinder/cylinder.ply", "pig/pig.ply", "spot/spot.ply", "torus/torus.ply")
+    ),
+    "benchmark_scenes/bunny/bunny.ply",
+)
 def test_plain_benchmark_plys_have_no_roi() -> None:
     for rel in ("cylinder/cylinder.ply", "pig/pig.ply", "spot/spot.ply", "torus/torus.ply"):
         assert not np.any(load_colored_ply(DATA / rel).roi > 0)
     assert not np.any(load_colored_ply(DATA / "bunny/bunny.ply").roi)  # no colour at all
 
 
-@needs_data
+@needs_files("benchmark_scenes/cylinder/cylinder2.ply")
 def test_ply_with_faces_is_a_mesh() -> None:
     mesh, cloud = load_any(DATA / "cylinder/cylinder2.ply")
     assert cloud is None and isinstance(mesh, trimesh.Trimesh)
     assert mesh.faces.shape == (8880, 3)
 
 
-@pytest.mark.skipif(not mesh_data_dir().exists(), reason="mesh data not available")
+# (V, F, watertight) from ../shared/meshes/README.md
+MESH_COUNTS = {
+    "bunny_closed.obj": (34834, 69664, True),
+    "spot.obj": (11533, 23062, True),
+    "hand_closed.obj": (7993, 15982, True),
+    "mustard_bottle.obj": (8192, 16380, True),
+    "torus.obj": (22080, 44160, True),
+    "pot_cylinder.obj": (20546, 41088, True),
+    "bunny.obj": (34834, 69451, False),
+}
+
+
+@needs_files(*(f"meshes/{f}" for f in MESH_COUNTS), what="benchmark meshes")
 def test_benchmark_meshes_load_clean() -> None:
-    # (V, F, watertight) from ../shared/meshes/README.md
-    expect = {
-        "bunny_closed.obj": (34834, 69664, True),
-        "spot.obj": (11533, 23062, True),
-        "hand_closed.obj": (7993, 15982, True),
-        "mustard_bottle.obj": (8192, 16380, True),
-        "torus.obj": (22080, 44160, True),
-        "pot_cylinder.obj": (20546, 41088, True),
-        "bunny.obj": (34834, 69451, False),
-    }
-    for f, (v, nf, wt) in expect.items():
-        m = load_mesh(mesh_data_dir() / f)
+    assert MESHES is not None
+    for f, (v, nf, wt) in MESH_COUNTS.items():
+        m = load_mesh(MESHES / f)
         assert (len(m.vertices), len(m.faces), m.is_watertight) == (v, nf, wt), f
 
 

@@ -8,15 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from _data import DATA, MESHES, needs_files
 
 from tsvec_core._errors import TsvecInputError
 from tsvec_core._scene import (
     BENCHMARK_SCENES,
     Scene,
     SceneConfig,
-    benchmark_data_dir,
     load_benchmark_scene,
-    mesh_data_dir,
     prepare_scene,
     scene_from_colored_ply,
     scene_from_mesh,
@@ -186,13 +185,18 @@ def test_bad_inputs(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(
-    not (benchmark_data_dir().exists() and mesh_data_dir().exists()), reason="no benchmark data"
+@needs_files(
+    "benchmark_scenes/torus/torus_colored.ply",
+    "benchmark_scenes/mustardbottle/mustardbottle_colored.ply",
+    "meshes/torus.obj",
+    "meshes/mustard_bottle.obj",
 )
 def test_benchmark_scenes_normalisation_and_normals(tmp_path: Path) -> None:
     cfg = SceneConfig(n_eig=12, knn_k=20)
     # values from ../shared/benchmark_scenes/README.md
-    t = load_benchmark_scene("torus", config=cfg, cache_dir=tmp_path)
+    t = load_benchmark_scene(
+        "torus", data_dir=DATA, mesh_dir=MESHES, config=cfg, cache_dir=tmp_path
+    )
     np.testing.assert_allclose(t.offset, [-1.25, -0.25, -1.25], atol=1e-6)
     assert t.scale == pytest.approx(2.5)
     # the torus PLY's normals point inwards; the watertight mesh flips them outwards
@@ -206,8 +210,8 @@ def test_benchmark_scenes_normalisation_and_normals(tmp_path: Path) -> None:
     assert np.mean(np.sum(t.normals * outward, axis=1) > 0.9) > 0.99
     # mustard PLY has no normals: they come from the mesh
     mu = scene_from_colored_ply(
-        benchmark_data_dir() / BENCHMARK_SCENES["mustardbottle"][0],
-        mesh_path=mesh_data_dir() / "mustard_bottle.obj",
+        DATA / BENCHMARK_SCENES["mustardbottle"][0],
+        mesh_path=MESHES / "mustard_bottle.obj",
         units="m",
         config=cfg,
         cache_dir=tmp_path,

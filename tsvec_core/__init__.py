@@ -33,9 +33,7 @@ from ._problem import problem_from_arrays as problem_from_arrays
 from ._scene import BENCHMARK_SCENES as BENCHMARK_SCENES
 from ._scene import Scene as Scene
 from ._scene import SceneConfig as SceneConfig
-from ._scene import benchmark_data_dir as benchmark_data_dir
 from ._scene import load_benchmark_scene as load_benchmark_scene
-from ._scene import mesh_data_dir as mesh_data_dir
 from ._scene import prepare_scene as prepare_scene
 from ._scene import scene_from_colored_ply as scene_from_colored_ply
 from ._scene import scene_from_mesh as scene_from_mesh

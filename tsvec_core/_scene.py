@@ -43,9 +43,7 @@ __all__ = [
     "BENCHMARK_SCENES",
     "Scene",
     "SceneConfig",
-    "benchmark_data_dir",
     "load_benchmark_scene",
-    "mesh_data_dir",
     "prepare_scene",
     "scene_from_colored_ply",
     "scene_from_mesh",
@@ -57,7 +55,7 @@ CACHE_VERSION = "tsvec-basis-v1"
 
 UNITS = ("m", "mm", "unitless")
 
-#: name -> (colored PLY relative to benchmark_data_dir(), mesh file in mesh_data_dir(), units)
+#: name -> (colored PLY relative to the benchmark-scene folder, mesh file in the mesh folder, units)
 BENCHMARK_SCENES: dict[str, tuple[str, str, str]] = {
     "mustardbottle": ("mustardbottle/mustardbottle_colored.ply", "mustard_bottle.obj", "m"),
     "pig": ("pig/pig_colored.ply", "restricted/pig_poisson_40k.obj", "unitless"),
@@ -67,20 +65,6 @@ BENCHMARK_SCENES: dict[str, tuple[str, str, str]] = {
     "torus": ("torus/torus_colored.ply", "torus.obj", "unitless"),
     "cylinder": ("cylinder/cylinder_colored.ply", "pot_cylinder.obj", "m"),
 }
-
-_REPO = Path(__file__).resolve().parents[1]
-
-
-def benchmark_data_dir() -> Path:
-    """``$TSVEC_DATA_DIR`` or ``<repo>/../shared/benchmark_scenes``."""
-    env = os.environ.get("TSVEC_DATA_DIR")
-    return Path(env) if env else (_REPO / ".." / "shared" / "benchmark_scenes").resolve()
-
-
-def mesh_data_dir() -> Path:
-    """``$TSVEC_MESH_DIR`` or ``<repo>/../shared/meshes``."""
-    env = os.environ.get("TSVEC_MESH_DIR")
-    return Path(env) if env else (_REPO / ".." / "shared" / "meshes").resolve()
 
 
 def default_cache_dir() -> Path:
@@ -584,20 +568,33 @@ def load_benchmark_scene(
 ) -> Scene:
     """One of :data:`BENCHMARK_SCENES` by name.
 
-    If the scene's mesh file is missing from ``mesh_dir`` the scene is prepared without a mesh
-    (normalisation from the cloud's bounding box, which matches the mesh's to ~1e-4).
+    Args:
+        data_dir: the benchmark-scene folder (``<data_dir>/<scene>/<scene>_colored.ply``);
+            None = ``$TSVEC_DATA_DIR``. The library knows no default location (the app's
+            ``app.scenes`` does).
+        mesh_dir: folder of the scenes' SDF meshes; None = ``$TSVEC_MESH_DIR`` if set. If the
+            scene's mesh file is missing there (or no folder is given) the scene is prepared
+            without a mesh (normalisation from the cloud's bounding box, which matches the
+            mesh's to ~1e-4).
     """
     if name not in BENCHMARK_SCENES:
         raise TsvecInputError(
             f"unknown benchmark scene {name!r}; choose one of {sorted(BENCHMARK_SCENES)}"
         )
     ply_rel, mesh_file, units = BENCHMARK_SCENES[name]
-    ddir = Path(data_dir) if data_dir is not None else benchmark_data_dir()
-    mdir = Path(mesh_dir) if mesh_dir is not None else mesh_data_dir()
-    mpath = mdir / mesh_file
+    if data_dir is None:
+        data_dir = os.environ.get("TSVEC_DATA_DIR")
+    if not data_dir:
+        raise TsvecInputError(
+            f"benchmark scene {name!r}: no benchmark data folder (pass data_dir or set "
+            "TSVEC_DATA_DIR)"
+        )
+    if mesh_dir is None:
+        mesh_dir = os.environ.get("TSVEC_MESH_DIR") or None
+    mpath = Path(mesh_dir) / mesh_file if mesh_dir is not None else None
     return scene_from_colored_ply(
-        ddir / ply_rel,
-        mesh_path=mpath if mpath.exists() else None,
+        Path(data_dir) / ply_rel,
+        mesh_path=mpath if mpath is not None and mpath.exists() else None,
         name=name,
         units=units,
         config=config,

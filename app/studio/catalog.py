@@ -6,7 +6,7 @@
   ``label``/``title``, ``units`` and ``description``. Without an index every mesh file in the
   folder is listed (units unknown).
 * Benchmark scenes are the paper's colored point clouds; they are listed when the benchmark data
-  directory exists (``$TSVEC_DATA_DIR``, ``<data-dir>/benchmark_scenes`` or ``../shared``).
+  directory exists (``$TSVEC_DATA_DIR``, else ``<data-dir>/benchmark_scenes`` or ``../shared``).
 * Uploads are checked here (extension, size cap, a safe file name) before any parser sees them.
 """
 
@@ -116,19 +116,18 @@ def builtin_sources(mesh_dir: Path = STATIC_MESH_DIR) -> list[SceneSource]:
 
 
 def benchmark_dir(data_dir: Path | None = None) -> Path | None:
-    """The benchmark scene folder if one exists: ``$TSVEC_DATA_DIR``, then
-    ``<data_dir>/benchmark_scenes``, then the core's default (``../shared/benchmark_scenes``)."""
-    cands: list[Path] = []
-    if os.environ.get("TSVEC_DATA_DIR"):
-        cands.append(Path(os.environ["TSVEC_DATA_DIR"]))
-    if data_dir is not None:
-        cands.append(Path(data_dir) / "benchmark_scenes")
-    try:
-        from tsvec_core._scene import benchmark_data_dir
+    """The benchmark scene folder if one exists: ``$TSVEC_DATA_DIR`` when set (then the only
+    place, so that pointing it at an empty folder hides the data), else
+    ``<data_dir>/benchmark_scenes``, else ``../shared/benchmark_scenes`` beside a checkout
+    (:func:`app.scenes.benchmark_data_dir`)."""
+    from app.scenes import benchmark_data_dir
 
-        cands.append(Path(benchmark_data_dir()))
-    except Exception:  # the core's default resolution is optional here
-        cands.append(REPO_ROOT / ".." / "shared" / "benchmark_scenes")
+    cands: list[Path] = []
+    if data_dir is not None and not os.environ.get("TSVEC_DATA_DIR"):
+        cands.append(Path(data_dir) / "benchmark_scenes")
+    default = benchmark_data_dir()
+    if default is not None:
+        cands.append(default)
     for c in cands:
         if c.is_dir():
             return c.resolve()

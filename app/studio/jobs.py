@@ -130,12 +130,9 @@ def load_scene(
     cache_dir: Path,
 ) -> PreparedScene:
     """Load a mesh / colored cloud / benchmark scene and build its spectral basis."""
+    from tsvec_core import prepare_scene
     from tsvec_core._io import load_any
-    from tsvec_core._scene import (
-        load_benchmark_scene,
-        scene_from_colored_ply,
-        scene_from_mesh,
-    )
+    from tsvec_core._scene import load_benchmark_scene, scene_from_mesh
 
     t0 = time.monotonic()
     if source.kind == "benchmark":
@@ -165,9 +162,22 @@ def load_scene(
             scene = scene_from_mesh(
                 mesh, name=source.name, units=source.units, config=scene_config, cache_dir=cache_dir
             )
-        else:  # a colored point cloud (benchmark format)
-            scene = scene_from_colored_ply(
-                source.path, config=scene_config, cache_dir=cache_dir, units=source.units
+        else:  # a colored point cloud (benchmark format), sampled down like a mesh
+            keep = cloud_sample(len(_cloud.points), scene_config.n_points, scene_config.seed)
+            if len(keep) < len(_cloud.points):
+                ctx.progress(
+                    f"Cloud has {len(_cloud.points)} points: using {len(keep)} of them "
+                    "(Preparation → Points); computing the eigenfunctions…"
+                )
+            roi = np.asarray(_cloud.roi)[keep]
+            scene = prepare_scene(
+                np.asarray(_cloud.points)[keep],
+                None if _cloud.normals is None else np.asarray(_cloud.normals)[keep],
+                roi if np.any(roi > 0) else None,  # no ROI painted: cover everything
+                name=source.name,
+                units=source.units,
+                config=scene_config,
+                cache_dir=cache_dir,
             )
     return PreparedScene(
         generation=generation,
@@ -176,6 +186,21 @@ def load_scene(
         roi_from_file=roi_from_file,
         scene_seconds=time.monotonic() - t0,
     )
+
+
+def cloud_sample(n: int, cap: int, seed: int = 0) -> np.ndarray:
+    """Indices of at most ``cap`` of ``n`` cloud points (all of them when ``n <= cap``): a
+    seeded uniform subset, in file order, so the work of preparing an uploaded cloud is
+    bounded by the Points setting exactly as for a mesh (which is sampled to that many)."""
+    if n <= cap:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, size=int(cap), replace=False))
+
+
+def min_scene_points(scene_config: Any) -> int:
+    """Fewest cloud points a scene can be built from with these settings (the core needs
+    ``knn_k`` neighbours and ``n_eig < P - 1``)."""
+    return max(10, int(scene_config.knn_k), int(scene_config.n_eig) + 2)
 
 
 def train_scene_sdf(
