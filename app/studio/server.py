@@ -59,6 +59,7 @@ from .jobs import (
     PreparedScene,
     RunRecord,
     load_scene,
+    min_scene_points,
     run_plan,
     train_scene_sdf,
     validate_request,
@@ -114,6 +115,9 @@ class StudioOptions:
         allow_origins: browser origins allowed besides the studio's own (reverse proxies).
         worker_stall_s: ``/healthz`` fails when a job has not reported for this long.
         health_timeout_s: how long ``/healthz`` waits for its own websocket's full state.
+        upload_inflight_mb: bytes of all unfinished uploads together (None: twice
+            ``upload_cap_mb``); an upload that would go over is refused when it starts.
+        upload_stall_s: an unfinished upload that sends nothing for this long is dropped.
     """
 
     data_dir: Path
@@ -136,6 +140,8 @@ class StudioOptions:
     allow_origins: tuple[str, ...] = ()
     worker_stall_s: float = 900.0
     health_timeout_s: float = 4.0
+    upload_inflight_mb: float | None = None
+    upload_stall_s: float = 120.0
     cache_dir: Path | None = None
 
 
@@ -188,6 +194,7 @@ class Studio:
         )
         self._probe_secret = secrets.token_urlsafe(24)  # /healthz's own websocket
         self._rules: dict[int, Rule] = {}  # id(handle) -> the core's check
+        self._drop_stalled_uploads: Callable[[], None] = lambda: None
         with gated_serve(self._http_gate) as installed:
             self.server = viser.ViserServer(
                 host=options.host, port=options.port, label=options.label, verbose=False
@@ -572,7 +579,18 @@ class Studio:
         path = store_upload(self.upload_dir, f.name, f.content, self.options.upload_cap_mb)
         # Parse it now (trimesh / our PLY reader, no JAX) so that a bad file is refused at once
         # with its own name, is not kept, and never reaches the worker or the current scene.
-        _check_parses(path, safe_upload_name(f.name))
+        shown = safe_upload_name(f.name)
+        mesh, cloud = _check_parses(path, shown)
+        if cloud is not None:
+            need = min_scene_points(self._current_scene_config())
+            if len(cloud.points) < need:
+                path.unlink(missing_ok=True)
+                raise TsvecInputError(
+                    f"upload '{shown}': a cloud of {len(cloud.points)} points is too small: "
+                    f"these settings need at least {need} (Preparation → Eigenfunctions + 2, "
+                    "and the footprint's neighbours); upload a denser cloud or lower them"
+                )
+        del mesh, cloud
         name = path.name.split("-", 1)[-1].rsplit(".", 1)[0]
         src = SceneSource(
             key=f"upload:{path.name}",
@@ -1127,6 +1145,7 @@ class Studio:
                 if hb > 0 and now - last_beat >= hb:
                     last_beat = now
                     self._write_heartbeat()
+                self._drop_stalled_uploads()
                 if self.worker.current() is not None and now - last_status > 1.0:
                     self._update_status()
                     last_status = now
@@ -1552,31 +1571,66 @@ class Studio:
             log.warning("upload size cap only applies after an upload completes")
             return
         cap = int(self.options.upload_cap_mb * 1e6)
+        inflight_mb = self.options.upload_inflight_mb or 2 * self.options.upload_cap_mb
+        inflight_cap = int(inflight_mb * 1e6)
+        last_seen: dict[str, float] = {}  # transfer uuid -> when it last sent a part
 
-        def drop(client_id, transfer_uuid: str, name: str, size: float) -> None:
+        def drop(client_id, transfer_uuid: str, name: str, why: str) -> None:
+            last_seen.pop(transfer_uuid, None)
             if states.pop(transfer_uuid, None) is None:
                 return
             client = self.server.get_clients().get(client_id)
-            self.notify(
-                "Upload",
-                f"upload '{safe_upload_name(name)}' is {size / 1e6:.1f} MB, over the "
-                f"{self.options.upload_cap_mb:g} MB limit: decimate the mesh or start the "
-                "server with a larger --max-upload-mb",
-                error=True,
-                client=client,
+            if client is not None:
+                self.notify("Upload", f"upload '{safe_upload_name(name)}' {why}", error=True,
+                            client=client)  # fmt: skip
+
+        def too_big(size: float) -> str:
+            return (
+                f"is {size / 1e6:.1f} MB, over the {self.options.upload_cap_mb:g} MB limit: "
+                "decimate the mesh or start the server with a larger --max-upload-mb"
             )
 
         def on_start(client_id, msg) -> None:
             if int(msg.size_bytes) > cap:
-                drop(client_id, msg.transfer_uuid, msg.filename, msg.size_bytes)
+                drop(client_id, msg.transfer_uuid, msg.filename, too_big(msg.size_bytes))
+                return
+            others = sum(
+                int(st.get("total_bytes", 0) or 0)
+                for k, st in list(states.items())
+                if k != msg.transfer_uuid
+            )
+            if others + int(msg.size_bytes) > inflight_cap:
+                busy = (
+                    f"was refused: {others / 1e6:.1f} MB of other uploads are still arriving "
+                    f"(at most {inflight_mb:g} MB at a time); try again when they finish"
+                )
+                drop(client_id, msg.transfer_uuid, msg.filename, busy)
+                return
+            last_seen[msg.transfer_uuid] = time.monotonic()
 
         def on_part(client_id, msg) -> None:
             st = states.get(msg.transfer_uuid)
-            if st is not None and st.get("transferred_bytes", 0) > cap:
-                drop(client_id, msg.transfer_uuid, st.get("filename", ""), st["transferred_bytes"])
+            if st is None:
+                last_seen.pop(msg.transfer_uuid, None)
+                return
+            last_seen[msg.transfer_uuid] = time.monotonic()
+            if st.get("transferred_bytes", 0) > cap:
+                drop(client_id, msg.transfer_uuid, st.get("filename", ""),
+                     too_big(st["transferred_bytes"]))  # fmt: skip
+
+        def drop_stalled() -> None:
+            now = time.monotonic()
+            for k, t in list(last_seen.items()):
+                st = states.get(k)
+                if st is None:
+                    last_seen.pop(k, None)
+                elif now - t > float(self.options.upload_stall_s):
+                    drop(st.get("client_id"), k, str(st.get("filename", "")),
+                         f"sent nothing for {now - t:.0f} s and was dropped")  # fmt: skip
 
         ws.register_handler(_messages.FileTransferStartUpload, on_start)
         ws.register_handler(_messages.FileTransferPart, on_part)
+        self._drop_stalled_uploads = drop_stalled
 
     # ======================================================== access, GUI values, health ======
     def _http_gate(self, connection, request):
@@ -1796,16 +1850,18 @@ def _user_errors(fn: Callable, path: Path, what: str):
         raise TsvecInputError(f"{what}: cannot read the file ({describe_exception(e)})") from None
 
 
-def _check_parses(path: Path, shown: str) -> None:
-    """Parse an uploaded mesh / colored cloud; on failure delete it and raise a clean error."""
+def _check_parses(path: Path, shown: str):
+    """Parse an uploaded mesh / colored cloud (``(mesh, None)`` or ``(None, cloud)``); on
+    failure delete it and raise a clean error."""
     from tsvec_core._io import load_any
 
     try:
-        _user_errors(load_any, path, f"upload '{shown}'")
+        loaded = _user_errors(load_any, path, f"upload '{shown}'")
         _check_declared_counts(path, f"upload '{shown}'")
     except BaseException:
         path.unlink(missing_ok=True)
         raise
+    return loaded
 
 
 def _check_declared_counts(path: Path, what: str) -> None:
