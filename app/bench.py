@@ -53,6 +53,9 @@ from typing import Any
 
 import numpy as np
 
+from app import defaults
+from app.scenes import benchmark_data_dir, scene_label
+
 BENCH_SCENES = ("mustardbottle", "pig", "spot", "bunny", "hand", "torus")
 #: Table I order: single-trajectory group, then the particle group.
 METHOD_ORDER = ("lbfgs", "ipopt", "gn", "se", "batch-gn", "tsvec")
@@ -165,7 +168,7 @@ class Profile:
 PROFILES: dict[str, Profile] = {
     "paper": Profile(
         name="paper",
-        steps=200,
+        steps=defaults.steps("paper"),  # T = 200, the horizon of `tsvec plan --preset paper`
         seeds=10,
         methods={m: {} for m in METHOD_ORDER},
         estimate_s={
@@ -184,7 +187,7 @@ PROFILES: dict[str, Profile] = {
     # IPOPT with the limited-memory Hessian and a 20 s cap, one seed.
     "quick": Profile(
         name="quick",
-        steps=100,
+        steps=defaults.steps("fast"),  # T = 100, the horizon of `tsvec plan` and the studio
         seeds=1,
         methods={
             "lbfgs": dict(iters=300),
@@ -211,7 +214,7 @@ PROFILES: dict[str, Profile] = {
         },
         scene_config=dict(n_points=1500, n_eig=30, knn_k=16),
         sdf_config=dict(width=32, depth=2, steps=100, batch=256, n_train_points=4000, chunk=50),
-        scenes=("torus", "pot"),
+        scenes=("builtin:torus", "builtin:pot"),
         estimate_s={m: 2.0 for m in METHOD_ORDER},
     ),
 }
@@ -221,7 +224,8 @@ PROFILES: dict[str, Profile] = {
 
 
 def run_key(scene: str, method: str, seed: int) -> str:
-    return f"{scene}__{method}__s{seed}"
+    """File stem of a run; ``scene`` may be a spec (``builtin:torus``): its label is used."""
+    return f"{scene_label(scene)}__{method}__s{seed}"
 
 
 def _json_default(o: Any) -> Any:
@@ -235,7 +239,7 @@ def _json_default(o: Any) -> Any:
 def _record(scene_name, method, seed, res, problem_info, deterministic) -> dict[str, Any]:
     b = int(res.best_index)
     rec: dict[str, Any] = {
-        "scene": scene_name,
+        "scene": scene_label(scene_name),
         "method": method,
         "seed": int(seed),
         "deterministic": bool(deterministic),
@@ -367,12 +371,167 @@ def _plan_config(profile: Profile, method: str, scene: str, seed: int, overrides
     from tsvec_core import PlanConfig
 
     kw = dict(profile.methods.get(method, {}))
-    kl = profile.torus_kernel_length if scene == "torus" else profile.kernel_length
+    kl = profile.torus_kernel_length if scene_label(scene) == "torus" else profile.kernel_length
     kw.update(kernel_length=kl, seed=seed, report_every=1.0)
     kw.update({k: v for k, v in overrides.items() if v is not None})
     if method not in ("tsvec", "se", "batch-gn"):
         kw.pop("n_particles", None)
     return PlanConfig.paper(method, **kw)
+
+
+@dataclasses.dataclass
+class PreparedScene:
+    """A benchmark scene ready to plan on: the scene, its SDF and the problem for horizon T.
+
+    Prepared once per scene and shared by all its runs (in this process, or through Ray's
+    object store for ``--ray``). Pickling keeps numpy arrays only: the SDF parameters are
+    converted and the problem is dropped and rebuilt on first use (``make_problem`` takes tens
+    of milliseconds), so a worker puts the arrays on its own device (CPU or GPU).
+    """
+
+    name: str
+    scene: Any
+    sdf: Any
+    steps: int
+    prep_s: float
+    sdf_mean_abs: float
+    _problem: Any = dataclasses.field(default=None, repr=False, compare=False)
+
+    def __getstate__(self) -> dict[str, Any]:
+        import jax
+
+        state = dict(self.__dict__)
+        state["sdf"] = jax.tree.map(np.asarray, self.sdf)
+        state["_problem"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
+    @property
+    def problem(self):
+        if self._problem is None:
+            from tsvec_core import Weights, make_problem
+
+            self._problem = make_problem(self.scene, self.sdf, steps=self.steps, weights=Weights())
+        return self._problem
+
+    def info(self) -> dict[str, Any]:
+        """Scene columns of every run record."""
+        s = self.scene
+        return {
+            "n_points": s.n_points,
+            "n_eig": s.n_eig,
+            "steps": self.steps,
+            "prep_s": self.prep_s,
+        }
+
+    def summary_line(self) -> str:
+        s = self.scene
+        return (
+            f"scene {self.name}: {s.n_points} points, {s.n_eig} modes, T={self.steps}, "
+            f"prepared in {self.prep_s:.1f} s (SDF |f| {self.sdf_mean_abs:.2e})\n"
+        )
+
+
+def prepare_bench_scene(
+    scene_name: str, *, profile: Profile, steps: int, data_dir: str | None = None
+) -> PreparedScene:
+    """Scene (points, ROI, basis), SDF and problem of one benchmark scene (disk-cached)."""
+    from app.scenes import resolve_scene, scene_problem
+    from tsvec_core import SceneConfig, SdfConfig, Weights
+
+    t_prep = time.perf_counter()
+    scene = resolve_scene(
+        scene_name,
+        data_dir=data_dir,
+        config=SceneConfig(**profile.scene_config),
+        say=lambda line: print(line, file=sys.stderr),  # which scene a bare name picked
+    )
+    problem, sdf, sdf_report = scene_problem(
+        scene, steps=steps, weights=Weights(), sdf_config=SdfConfig(**profile.sdf_config)
+    )
+    return PreparedScene(
+        name=scene_name,
+        scene=scene,
+        sdf=sdf,
+        steps=steps,
+        prep_s=time.perf_counter() - t_prep,
+        sdf_mean_abs=float(sdf_report.mean_abs_surface),
+        _problem=problem,
+    )
+
+
+@dataclasses.dataclass
+class RunOutput:
+    """Everything one (scene, method, seed) run writes: its record, history and trajectory."""
+
+    key: tuple[str, str, int]
+    record: dict[str, Any]
+    history: dict[str, np.ndarray]
+    trajectory: Any
+
+
+def execute_run(
+    prep: PreparedScene,
+    method: str,
+    seed: int,
+    cfg,
+    *,
+    compiled: set[tuple[str, str]],
+    on_progress=None,
+) -> RunOutput:
+    """Plan one (scene, method, seed) with ``cfg`` (from :func:`_plan_config`); writes nothing.
+
+    ``compiled`` holds the (scene, method) pairs this process has already run: the first run of
+    a pair includes JIT compilation (or the load from the persistent XLA cache), estimated as
+    the first chunk's wall time minus the steady per-iteration time.
+    """
+    from tsvec_core import make_trajectory, plan
+
+    res = plan(prep.problem, method, cfg, on_progress=on_progress, units=prep.scene.units)
+    compile_s = 0.0
+    if (prep.name, method) not in compiled and method != "ipopt":
+        compiled.add((prep.name, method))
+        th = res.time_history
+        if len(th) > 3:
+            steady = float(np.median(np.diff(th[len(th) // 2 :])))
+            compile_s = max(float(th[0]) - steady, 0.0)
+    rec = _record(
+        prep.name,
+        method,
+        seed,
+        res,
+        {
+            **prep.info(),
+            "kernel_length": cfg.kernel_length,
+            "step": cfg.step,
+            "compile_s": compile_s,
+        },
+        deterministic=method in SINGLE,
+    )
+    history = dict(
+        V_history=res.V_history,
+        V_history_all=res.V_history_all,
+        time_history=res.time_history,
+        best_poses=res.best_poses,
+        initial_best=res.initial_poses[res.best_index],
+    )
+    return RunOutput((prep.name, method, int(seed)), rec, history, make_trajectory(res, prep.scene))
+
+
+def write_run(out: Path, run: RunOutput) -> None:
+    """Write one run's files; the record last (atomically), so a record means a complete run."""
+    from tsvec_core import save_trajectory
+
+    k = run_key(*run.key)
+    if run.history:
+        np.savez_compressed(out / "histories" / f"{k}.npz", **run.history)
+    if run.trajectory is not None:
+        save_trajectory(out / "trajectories" / f"{k}.json", run.trajectory)
+    tmp = out / "runs" / f".{k}.json.tmp"
+    tmp.write_text(json.dumps(run.record, indent=1, default=_json_default))
+    os.replace(tmp, out / "runs" / f"{k}.json")
 
 
 def run_bench(
@@ -387,14 +546,25 @@ def run_bench(
     overrides: dict[str, Any] | None = None,
     steps: int | None = None,
     stream=None,
+    ray: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every missing (scene, method, seed), write all outputs, return the run records."""
-    from app.scenes import resolve_scene, scene_problem
-    from tsvec_core import SceneConfig, SdfConfig, Weights, make_trajectory, plan, save_trajectory
+    """Run every missing (scene, method, seed), write all outputs, return the run records.
 
+    ``ray``: None runs in this process; a dict runs every run as a Ray task
+    (:func:`app.bench_ray.run_on_ray` keyword arguments: address, workers, cpus_per_run, ...).
+    """
     stream = stream if stream is not None else sys.stderr
     overrides = dict(overrides or {})
     T = int(steps or profile.steps)
+    labels = [scene_label(s) for s in scenes]
+    shared = sorted({x for x in labels if labels.count(x) > 1})
+    if shared:
+        from tsvec_core import TsvecInputError
+
+        raise TsvecInputError(
+            f"scenes {', '.join(s for s in scenes if scene_label(s) in shared)} share the name "
+            f"{', '.join(shared)} in the outputs: run them into different --out folders"
+        )
     for sub in ("runs", "histories", "trajectories", "plots", "scenes"):
         (out / sub).mkdir(parents=True, exist_ok=True)
 
@@ -403,97 +573,84 @@ def run_bench(
 
     todo = [(s, m, k) for s in scenes for m in methods for k in seeds_of(m)]
     if resume:
-        have = {p.stem for p in (out / "runs").glob("*.json")}
+        # A run that failed on a Ray worker (status "failed") is run again.
+        have = {
+            run_key(r["scene"], r["method"], r["seed"])
+            for r in load_records(out)
+            if r.get("status") != "failed"
+        }
         skipped = [x for x in todo if run_key(*x) in have]
         todo = [x for x in todo if run_key(*x) not in have]
         if skipped:
             stream.write(f"resume: {len(skipped)} runs already in {out}/runs\n")
-    progress = Progress(todo, profile.estimate_s, stream)
-    scfg = SceneConfig(**profile.scene_config)
-    sdfcfg = SdfConfig(**profile.sdf_config)
-    by_scene: dict[str, list[tuple[str, str, int]]] = {}
-    for x in todo:
-        by_scene.setdefault(x[0], []).append(x)
+    # Every run's settings up front: bad options fail before anything runs.
+    configs = {x: _plan_config(profile, x[1], x[0], x[2], overrides) for x in todo}
+    if ray is not None:
+        from app.bench_ray import run_on_ray
 
-    for scene_name, runs in by_scene.items():
-        t_prep = time.perf_counter()
-        scene = resolve_scene(scene_name, data_dir=data_dir, config=scfg)
-        problem, _, sdf_report = scene_problem(scene, steps=T, weights=Weights(), sdf_config=sdfcfg)
-        prep_s = time.perf_counter() - t_prep
-        stream.write(
-            f"scene {scene_name}: {scene.n_points} points, {scene.n_eig} modes, T={T}, "
-            f"prepared in {prep_s:.1f} s (SDF |f| {sdf_report.mean_abs_surface:.2e})\n"
+        run_on_ray(
+            todo,
+            configs,
+            profile=profile,
+            out=out,
+            steps=T,
+            data_dir=data_dir,
+            stream=stream,
+            **ray,
         )
-        save_cloud(out / "scenes" / f"{scene_name}.npz", scene)
-        info = {"n_points": scene.n_points, "n_eig": scene.n_eig, "steps": T, "prep_s": prep_s}
-        compiled: set[str] = set()
-        for key in runs:
-            _, method, seed = key
-            cfg = _plan_config(profile, method, scene_name, seed, overrides)
-            progress.start(key)
-            res = plan(
-                problem,
-                method,
-                cfg,
-                on_progress=lambda snap: progress.update(snap) and None,
-                units=scene.units,
-            )
-            # The first run of a method in this process includes JIT compilation: the first
-            # chunk's wall time minus the steady per-iteration time estimates it.
-            compile_s = 0.0
-            if method not in compiled and method != "ipopt":
-                compiled.add(method)
-                th = res.time_history
-                if len(th) > 3:
-                    steady = float(np.median(np.diff(th[len(th) // 2 :])))
-                    compile_s = max(float(th[0]) - steady, 0.0)
-            rec = _record(
-                scene_name,
-                method,
-                seed,
-                res,
-                {
-                    **info,
-                    "kernel_length": cfg.kernel_length,
-                    "step": cfg.step,
-                    "compile_s": compile_s,
-                },
-                deterministic=method in SINGLE,
-            )
-            k = run_key(*key)
-            np.savez_compressed(
-                out / "histories" / f"{k}.npz",
-                V_history=res.V_history,
-                V_history_all=res.V_history_all,
-                time_history=res.time_history,
-                best_poses=res.best_poses,
-                initial_best=res.initial_poses[res.best_index],
-            )
-            save_trajectory(out / "trajectories" / f"{k}.json", make_trajectory(res, scene))
-            (out / "runs" / f"{k}.json").write_text(
-                json.dumps(rec, indent=1, default=_json_default)
-            )
-            progress.finish(res.wall_time, rec["V"], res.status)
-
+    else:
+        _run_in_process(
+            todo, configs, profile=profile, out=out, steps=T, data_dir=data_dir, stream=stream
+        )
     records = load_records(out)
     write_outputs(out, records, profile=profile, scenes=scenes, data_dir=data_dir, stream=stream)
     return records
 
 
-def save_cloud(path: Path, scene, max_points: int = 6000) -> None:
+def _run_in_process(todo, configs, *, profile, out, steps, data_dir, stream) -> None:
+    """The default executor: scene by scene, one run after the other, in this process."""
+    progress = Progress(todo, profile.estimate_s, stream)
+    by_scene: dict[str, list[tuple[str, str, int]]] = {}
+    for x in todo:
+        by_scene.setdefault(x[0], []).append(x)
+    compiled: set[tuple[str, str]] = set()
+    for scene_name, runs in by_scene.items():
+        prep = prepare_bench_scene(scene_name, profile=profile, steps=steps, data_dir=data_dir)
+        stream.write(prep.summary_line())
+        save_cloud(out / "scenes" / f"{scene_label(scene_name)}.npz", prep.scene)
+        for key in runs:
+            _, method, seed = key
+            progress.start(key)
+            run = execute_run(
+                prep,
+                method,
+                seed,
+                configs[key],
+                compiled=compiled,
+                on_progress=lambda snap: progress.update(snap) and None,
+            )
+            write_run(out, run)
+            progress.finish(run.record["time_s"], run.record["V"], run.record["status"])
+
+
+def cloud_arrays(scene, max_points: int = 6000) -> dict[str, Any]:
     """A fixed subsample of the scene's cloud and ROI (object frame) for the renderings."""
     P = scene.n_points
     idx = np.arange(P)
     if P > max_points:
         idx = np.sort(np.random.default_rng(0).choice(P, max_points, replace=False))
-    np.savez_compressed(
-        path,
+    return dict(
         points=np.asarray(scene.points)[idx].astype(np.float32),
         roi=np.asarray(scene.roi)[idx].astype(np.float32),
         offset=np.asarray(scene.offset),
         scale=float(scene.scale),
         units=str(scene.units),
     )
+
+
+def save_cloud(path: Path, scene, max_points: int = 6000) -> None:
+    """Write :func:`cloud_arrays` of the scene (``scenes/<scene>.npz``)."""
+    np.savez_compressed(path, **cloud_arrays(scene, max_points))
 
 
 def load_records(out: Path) -> list[dict[str, Any]]:
@@ -720,16 +877,34 @@ def write_outputs(out: Path, records, *, profile: Profile, scenes, data_dir, str
 # --------------------------------------------------------------------------- CLI
 
 
+def split_list(values: Sequence[str] | None) -> list[str]:
+    """``--methods gn,batch-gn`` and ``--methods gn batch-gn`` (and mixes): one flat list."""
+    return [v.strip() for item in values or () for v in item.split(",") if v.strip()]
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="tsvec bench",
         description="Run the paper's benchmark (Table I): scenes x methods x seeds.",
     )
     p.add_argument("--profile", choices=sorted(PROFILES), default="quick")
-    p.add_argument("--scenes", nargs="+", help="scene names or files (default: the profile's)")
-    p.add_argument("--methods", nargs="+", help="subset of methods (default: all six)")
+    p.add_argument(
+        "--scenes",
+        nargs="+",
+        help="scenes, space- or comma-separated: NAME, bench:NAME, builtin:NAME or a file "
+        "(default: the profile's)",
+    )
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        help="subset of methods, space- or comma-separated (default: all six)",
+    )
     p.add_argument("--seeds", type=int, help="seeds per particle method (default: the profile's)")
-    p.add_argument("--data-dir", help="benchmark_scenes folder (default: ../shared or env)")
+    p.add_argument(
+        "--data-dir",
+        help="benchmark scenes folder, or one with benchmark_scenes/ and meshes/ "
+        f"[env TSVEC_DATA_DIR] (default: {benchmark_data_dir() or 'none found'})",
+    )
     p.add_argument("--out", help="output folder (default: bench_out/<profile>)")
     p.add_argument("--resume", action="store_true", help="keep finished runs found in --out")
     p.add_argument("--steps", type=int, help="override the horizon T")
@@ -738,23 +913,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--report-only", action="store_true", help="only rebuild tables and plots from --out"
     )
-    p.add_argument("--jax-cache", help="persistent XLA cache (default ~/.cache/tsvec/jax)")
+    p.add_argument(
+        "--jax-cache",
+        help="persistent XLA cache, shared with tsvec plan and tsvec serve "
+        f"[env TSVEC_JAX_CACHE] (default: {defaults.jax_cache_dir()})",
+    )
+    from app import bench_ray
+
+    bench_ray.add_arguments(p)
     return p
+
+
+def configure_jax(cache: str | None) -> None:
+    """Persistent XLA compilation cache (``--jax-cache``) for this process and Ray workers."""
+    defaults.enable_jax_cache(cache or defaults.jax_cache_dir())
 
 
 def bench_main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``tsvec bench``; returns the exit status."""
     args = build_parser().parse_args(list(argv) if argv is not None else None)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    import jax
-
-    cache = args.jax_cache or os.path.join(os.path.expanduser("~"), ".cache", "tsvec", "jax")
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    configure_jax(args.jax_cache)
     from tsvec_core import METHODS, TsvecInputError
 
     profile = PROFILES[args.profile]
-    methods = args.methods or list(METHOD_ORDER)
+    methods = split_list(args.methods) or list(METHOD_ORDER)
     bad = [m for m in methods if m not in METHODS]
     if bad:
         sys.stderr.write(f"tsvec bench: unknown method(s) {bad}; choose from {METHODS}\n")
@@ -772,10 +955,12 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
             return 2
         write_outputs(out, records, profile=profile, scenes=None, data_dir=None, stream=sys.stderr)
         return 0
+    from app import bench_ray
+
     try:
         run_bench(
             profile=profile,
-            scenes=args.scenes or list(profile.scenes),
+            scenes=split_list(args.scenes) or list(profile.scenes),
             methods=methods,
             seeds=seeds,
             out=out,
@@ -783,6 +968,7 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
             resume=args.resume,
             overrides={"n_particles": args.particles, "iters": args.iters},
             steps=args.steps,
+            ray=bench_ray.options_from_args(args),
         )
     except TsvecInputError as e:
         sys.stderr.write(f"tsvec bench: {e}\n")

@@ -272,7 +272,7 @@ class RayProgress:
         fail = f" ({len(self.failed)} failed)" if self.failed else ""
         head = f"[ray] {done}/{len(self.todo)} done{fail}, {running} running, {queued} queued"
         if self.preparing:
-            head += f" ({self.preparing} scenes preparing)"
+            head += f", {self.preparing} scenes to prepare"
         if not msg:
             cur = [
                 f"{k[0]} {k[1]} s{k[2]} {v['it']}/{v['total'] or '?'}"
@@ -281,7 +281,8 @@ class RayProgress:
             ]
             msg = "running " + ", ".join(cur[:4]) + (" …" if len(cur) > 4 else "") if cur else ""
         el = _fmt(now - self.t0)
-        self.stream.write(f"{head}: {msg} | elapsed {el}, ETA {_fmt(self.eta())}\n")
+        msg = f": {msg}" if msg else ""
+        self.stream.write(f"{head}{msg} | elapsed {el}, ETA {_fmt(self.eta())}\n")
         self.stream.flush()
 
 

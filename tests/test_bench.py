@@ -20,9 +20,10 @@ def smoke_out(tmp_path_factory):
         [
             "--profile",
             "smoke",
+            # The built-in torus, not the benchmark scene of the same name (that one needs the
+            # benchmark data); a comma list and a space list.
             "--scenes",
-            "torus",
-            "pot",
+            "builtin:torus,pot",
             "--methods",
             "gn",
             "tsvec",
@@ -63,7 +64,8 @@ def test_tables_trajectories_and_plots(smoke_out):
     for word in ("V_s", "V_a", "V_f", "V_e", "Iter.", "Time (s)", "TSVEC", "GN", "ROI covered"):
         assert word in md
     # Table I rows: scene label, method, 4 terms, V, iter, time, runs, paper V, paper iter.
-    rows = [ln for ln in md.splitlines() if ln.startswith("| Torus | TSVEC")]
+    # ("| Torus | TSVEC |": the ordering table's row can start "| Torus | TSVEC < GN".)
+    rows = [ln for ln in md.splitlines() if ln.startswith("| Torus | TSVEC |")]
     assert len(rows) == 2 and len(rows[0].strip("|").split("|")) == 12
     for scene in ("torus", "pot"):
         for method in ("gn", "tsvec"):
@@ -87,7 +89,7 @@ def test_resume_skips_finished_runs(smoke_out, capsys):
             "--profile",
             "smoke",
             "--scenes",
-            "torus",
+            "builtin:torus",
             "--methods",
             "gn",
             "--out",
@@ -98,6 +100,27 @@ def test_resume_skips_finished_runs(smoke_out, capsys):
     assert rc == 0
     assert (smoke_out / "runs" / "torus__gn__s0.json").stat().st_mtime_ns == before
     assert "already in" in capsys.readouterr().err
+
+
+def test_list_options_take_commas_and_spaces():
+    args = bench.build_parser().parse_args(
+        ["--methods", "gn,batch-gn", "tsvec", "--scenes", "builtin:torus", "pot,bench:bunny"]
+    )
+    assert bench.split_list(args.methods) == ["gn", "batch-gn", "tsvec"]
+    assert bench.split_list(args.scenes) == ["builtin:torus", "pot", "bench:bunny"]
+    assert bench.split_list(["gn,", " ,lbfgs"]) == ["gn", "lbfgs"]
+
+
+def test_scenes_sharing_a_name_are_refused(tmp_path, capsys):
+    argv = ["--profile", "smoke", "--scenes", "builtin:torus,bench:torus", "--out", str(tmp_path)]
+    assert bench.bench_main(argv) == 2
+    err = capsys.readouterr().err
+    assert "share the name torus" in err and not (tmp_path / "runs").exists()
+
+
+def test_bad_method_in_a_comma_list_is_rejected(tmp_path, capsys):
+    assert bench.bench_main(["--methods", "gn,nope", "--out", str(tmp_path)]) == 2
+    assert "unknown method(s) ['nope']" in capsys.readouterr().err
 
 
 def test_bad_method_is_rejected(tmp_path, capsys):
