@@ -488,3 +488,144 @@ def test_validate_request_never_raises_type_errors(studio):
             with pytest.raises(TsvecInputError) as ei:
                 studio.submit_plan(dataclasses.replace(base, **{field: v}))
             _assert_clean_message(str(ei.value), studio)
+
+
+def _ply_header(elements: list[tuple[str, int, list[str]]], fmt="binary_little_endian") -> bytes:
+    lines = ["ply", f"format {fmt} 1.0"]
+    for name, count, props in elements:
+        lines.append(f"element {name} {count}")
+        lines += [f"property {p}" for p in props]
+    return ("\n".join([*lines, "end_header"]) + "\n").encode()
+
+
+XYZ = ["float x", "float y", "float z"]
+
+
+def declared_work_corpus() -> list[tuple[str, bytes, str]]:
+    """Small files shaped like issue 14's expensive uploads: each declares far more work than
+    it holds (or than is accepted), and must be refused from its header, before parsing."""
+    rng = np.random.default_rng(14)
+    verts20 = rng.normal(size=(20, 3)).astype("<f4").tobytes()
+    cases = [
+        # 40 M edges + 20 vertices (the issue's 40 MB file, here a few hundred bytes).
+        ("edges.ply", _ply_header([("vertex", 20, XYZ),
+                                   ("edge", 40_000_000, ["int vertex1", "int vertex2"])])
+         + verts20 + b"\x00" * 64, "'edge' elements"),
+        ("edges_uchar.ply", _ply_header([("vertex", 20, XYZ),
+                                         ("edge", 40_000_000, ["uchar a"])]) + verts20,
+         "'edge' elements"),
+        ("edges_ascii.ply", _ply_header([("vertex", 3, XYZ), ("edge", 900_000, ["int a"])],
+                                        "ascii") + b"0 0 0\n1 0 0\n0 1 0\n1\n2\n", "at least"),
+        ("verts.ply", _ply_header([("vertex", 11_000_000, XYZ)]) + verts20, "'vertex' elements"),
+        ("faces.ply", _ply_header([("vertex", 20, XYZ),
+                                   ("face", 5_000_000, ["list uchar int vertex_indices"])])
+         + verts20, "at least"),
+        ("cloud300k.ply", _ply_header([("vertex", 300_000, XYZ)]) + verts20, "at least"),
+        ("off_huge.off", b"OFF\n20000000 40000000 0\n0 0 0\n", "more than"),
+        ("off_short.off", b"OFF\n100000 200000 0\n0 0 0\n1 0 0\n", "truncated OFF"),
+        ("stl_count.stl", b"\x00" * 80 + (10**9).to_bytes(4, "little") + b"\x00" * 100,
+         "declares 1,000,000,000 triangles"),
+        ("glb_count.glb", _glb(count=10**9), "accessor 0 declares 1,000,000,000"),
+        ("glb_view.glb", _glb(count=1000), "accessor 0 declares 1,000 elements"),
+        ("glb_external.glb", _glb(count=3, uri="/srv/secret/mesh.bin"), "'mesh.bin'"),
+        ("obj_points.obj", "".join(f"v {i} {i % 7} {i % 3}\n" for i in range(100)).encode(),
+         "100 vertices and no faces"),
+        ("random.off", b"OFF\n" + rng.bytes(300), "OFF"),
+        ("words.off", b"OFF\nten twenty zero\n", "counts"),
+    ]  # fmt: skip
+    return cases
+
+
+def _glb(count: int, uri: str | None = None) -> bytes:
+    """A GLB with one triangle's positions buffer (36 bytes) whose accessor claims ``count``."""
+    import json as _json
+    import struct
+
+    buf = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], "<f4").tobytes()
+    buffer = {"byteLength": len(buf)} | ({"uri": uri} if uri else {})
+    doc = {
+        "asset": {"version": "2.0"},
+        "buffers": [buffer],
+        "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": len(buf)}],
+        "accessors": [{"bufferView": 0, "componentType": 5126, "count": count, "type": "VEC3"}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+        "nodes": [{"mesh": 0}],
+        "scenes": [{"nodes": [0]}],
+    }
+    js = _json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    chunks = struct.pack("<II", len(js), 0x4E4F534A) + js
+    chunks += struct.pack("<II", len(buf), 0x004E4942) + buf
+    return struct.pack("<III", 0x46546C67, 2, 12 + len(chunks)) + chunks
+
+
+def test_declared_work_is_refused_at_the_header(studio, tmp_path):
+    from tsvec_core._io import load_any
+
+    for name, data, expect in declared_work_corpus():
+        with pytest.raises(TsvecInputError) as ei:
+            studio.upload_mesh(name, data)
+        msg = str(ei.value)
+        _assert_clean_message(msg, studio)
+        assert expect in msg and name in msg, (name, msg)
+        assert "/srv/secret" not in msg
+        p = tmp_path / name
+        p.write_bytes(data)
+        with pytest.raises(TsvecInputError):
+            load_any(p)  # the CLI and the core get the same check
+    assert list(studio.upload_dir.iterdir()) == []
+
+
+def test_unfinished_uploads_are_bounded(studio):
+    """Eight unfinished uploads (issue 14: 8 × 45 MB held ~300 MB): what is in flight is capped
+    at twice the upload cap, and uploads that stop sending are dropped."""
+    import time
+
+    from _viser_ws import ViserWsClient
+
+    states = studio.server.gui._current_file_upload_states
+    c = ViserWsClient(studio.port)
+    stall = studio.options.upload_stall_s
+    try:
+        button = c.uuid("Upload mesh")
+        size = int(0.45e6)  # each under the 0.5 MB cap
+        for k in range(8):
+            c._send({"type": "FileTransferStartUpload", "source_component_uuid": button,
+                     "transfer_uuid": f"inflight-{k}", "filename": f"m{k}.obj",
+                     "mime_type": "*/*", "part_count": 10, "size_bytes": size})  # fmt: skip
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 10 and sum("still arriving" in str(n)
+                                                 for n in c.notifications) < 6:  # fmt: skip
+            time.sleep(0.05)
+        held = [k for k in states if str(k).startswith("inflight-")]
+        assert len(held) == 2, held  # 2 × 0.45 MB fit in 1 MB, the other six were refused
+        assert sum("still arriving" in str(n) for n in c.notifications) == 6
+        studio.options.upload_stall_s = 0.3
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 10 and (
+            any(str(k).startswith("inflight-") for k in states)
+            or sum("sent nothing" in str(n) for n in c.notifications) < 2
+        ):
+            time.sleep(0.05)
+        assert not [k for k in states if str(k).startswith("inflight-")]
+        assert sum("sent nothing" in str(n) for n in c.notifications) == 2
+        assert c.error is None
+    finally:
+        studio.options.upload_stall_s = stall
+        c.close()
+
+
+def test_big_clouds_are_sampled_down_small_ones_refused(studio):
+    """A cloud with more points than Preparation → Points is sampled down (like a mesh), one
+    with fewer than the basis needs is refused at once (the issue's 20-point file failed only
+    after 205 s in the worker). Changes the scene: keep this test last."""
+    tiny = _ply_cloud(n=20)
+    with pytest.raises(TsvecInputError) as ei:
+        studio.upload_mesh("tiny.ply", tiny)
+    assert "20 points is too small" in str(ei.value), ei.value
+    n_cap = int(studio._npts_num.value)
+    studio.upload_mesh("big.ply", _ply_cloud(n=3000))
+    assert studio.worker.wait_idle(240)
+    assert studio.prepared is not None and studio.prepared.source.name == "big"
+    assert len(studio.prepared.scene.points) == n_cap == 400
+    assert studio.prepared.roi_from_file and studio.editor.n_painted > 0

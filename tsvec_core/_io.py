@@ -27,6 +27,12 @@ from ._errors import TsvecInputError
 
 MESH_EXTENSIONS = (".obj", ".ply", ".stl", ".off", ".glb")
 
+# Bounded work: counts a file *declares* are checked before anything is parsed, against these
+# caps and against the bytes the file really has (a 40 MB PLY declaring 40 M edges and 20
+# vertices is refused at its header instead of being parsed for minutes).
+MAX_VERTICES = 10_000_000  # vertices / faces / triangles / glTF accessor elements
+MAX_OTHER_ELEMENTS = 1_000_000  # PLY elements other than vertex and face (never used)
+
 _PLY_TYPES: dict[str, str] = {
     "char": "i1",
     "int8": "i1",
@@ -147,7 +153,179 @@ def _parse_ply_header(p: Path, data: bytes) -> _PlyHeader:
             raise TsvecInputError(f"{p}: unexpected PLY header line {raw!r}")
     if fmt is None:
         raise TsvecInputError(f"{p}: PLY header has no 'format' line")
-    return _PlyHeader(fmt, elements, body_offset)
+    header = _PlyHeader(fmt, elements, body_offset)
+    _check_declared_ply(p, header, len(data) - body_offset)
+    return header
+
+
+def _check_declared_ply(p: Path, header: _PlyHeader, body_bytes: int) -> None:
+    """Refuse element counts over the caps, or more than the body can hold (before parsing)."""
+    need = 0
+    for e in header.elements:
+        cap = MAX_VERTICES if e.name in ("vertex", "face") else MAX_OTHER_ELEMENTS
+        if e.count > cap:
+            raise TsvecInputError(
+                f"{p}: its header declares {e.count:,} '{e.name}' elements, more than the "
+                f"{cap:,} accepted: decimate the file"
+            )
+        if header.fmt == "ascii":
+            per = 2 * max(1, len(e.props))  # each value at least one digit and a separator
+        else:
+            per = 0
+            for _, t in e.props:  # a list holds at least its count
+                per += np.dtype(t[0] if isinstance(t, tuple) else t).itemsize
+        need += e.count * per
+    if need > body_bytes:
+        counts = ", ".join(f"{e.count:,} {e.name}" for e in header.elements)
+        raise TsvecInputError(
+            f"{p}: truncated or corrupt PLY: its header declares {counts}, which need at least "
+            f"{need:,} bytes, but the file holds {body_bytes:,} after the header"
+        )
+
+
+def _precheck_mesh_file(p: Path, ext: str) -> None:
+    """Cheap checks of what a mesh file declares, before trimesh parses it (bounded work and
+    a clear message instead of a parser's exception)."""
+    with open(p, "rb") as f:
+        data = f.read()
+    if ext == ".off":
+        _precheck_off(p, data)
+    elif ext == ".stl":
+        _precheck_stl(p, data)
+    elif ext == ".glb":
+        _precheck_glb(p, data)
+    elif ext == ".obj":
+        n_f = data.count(b"\nf ") + data.startswith(b"f ") + data.count(b"\nf\t")
+        if n_f == 0:
+            n_v = data.count(b"\nv ") + data.startswith(b"v ") + data.count(b"\nv\t")
+            if n_v:
+                raise TsvecInputError(
+                    f"{p}: OBJ has {n_v:,} vertices and no faces (a point cloud, not a mesh): "
+                    "upload a triangle mesh, or the cloud as a colored PLY"
+                )
+            raise TsvecInputError(f"{p}: OBJ has no vertices and no faces ('v' / 'f' lines)")
+
+
+def _precheck_off(p: Path, data: bytes) -> None:
+    lines = []
+    for raw in data[:4096].split(b"\n"):
+        ln = raw.split(b"#", 1)[0].strip()
+        if ln:
+            lines.append(ln)
+        if len(lines) >= 2:
+            break
+    if not lines or not lines[0].upper().startswith((b"OFF", b"COFF", b"NOFF", b"CNOFF")):
+        raise TsvecInputError(f"{p}: not an OFF file (the first line must be 'OFF')")
+    first = lines[0].split()
+    head = first[1:] if len(first) > 1 else (lines[1].split() if len(lines) > 1 else [])
+    try:
+        n_v, n_f = int(head[0]), int(head[1])
+    except (IndexError, ValueError):
+        raise TsvecInputError(
+            f"{p}: OFF header must give the vertex, face and edge counts (e.g. 'OFF' then '8 12 0')"
+        ) from None
+    if n_v < 0 or n_f < 0:
+        raise TsvecInputError(f"{p}: OFF header declares negative counts ({n_v}, {n_f})")
+    if n_v > MAX_VERTICES or n_f > MAX_VERTICES:
+        raise TsvecInputError(
+            f"{p}: OFF header declares {n_v:,} vertices and {n_f:,} faces, more than the "
+            f"{MAX_VERTICES:,} accepted: decimate the mesh"
+        )
+    need = 6 * n_v + 8 * n_f  # "0 0 0\n", "3 0 1 2\n"
+    if need > len(data):
+        raise TsvecInputError(
+            f"{p}: truncated OFF: its header declares {n_v:,} vertices and {n_f:,} faces "
+            f"(at least {need:,} bytes), the file has {len(data):,}"
+        )
+
+
+def _precheck_stl(p: Path, data: bytes) -> None:
+    if len(data) < 84:
+        if data.lstrip().lower().startswith(b"solid"):
+            return  # a short ASCII STL; trimesh decides
+        raise TsvecInputError(f"{p}: too short for an STL file ({len(data)} bytes)")
+    n = int.from_bytes(data[80:84], "little")
+    if 84 + 50 * n == len(data):
+        if n > MAX_VERTICES:
+            raise TsvecInputError(
+                f"{p}: STL has {n:,} triangles, more than the {MAX_VERTICES:,} accepted"
+            )
+        return  # a consistent binary STL
+    if data.lstrip()[:5].lower() == b"solid" and b"facet" in data[:4096].lower():
+        return  # ASCII STL (no declared counts)
+    raise TsvecInputError(
+        f"{p}: truncated or corrupt binary STL: its header declares {n:,} triangles "
+        f"({84 + 50 * n:,} bytes), the file has {len(data):,}"
+    )
+
+
+_GLTF_COMPONENT_BYTES = {5120: 1, 5121: 1, 5122: 2, 5123: 2, 5125: 4, 5126: 4}
+_GLTF_TYPE_SIZE = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+
+
+def _precheck_glb(p: Path, data: bytes) -> None:
+    """Binary glTF: header, JSON chunk, embedded buffers only, accessors inside their views."""
+    import json
+    import struct
+
+    if len(data) < 20 or data[:4] != b"glTF":
+        raise TsvecInputError(f"{p}: not a binary glTF (.glb) file (missing 'glTF' magic)")
+    version, length = struct.unpack_from("<II", data, 4)
+    if version != 2:
+        raise TsvecInputError(f"{p}: glTF version {version} is not supported (only 2)")
+    if length > len(data):
+        raise TsvecInputError(
+            f"{p}: truncated GLB: its header says {length:,} bytes, the file has {len(data):,}"
+        )
+    n_json, kind = struct.unpack_from("<II", data, 12)
+    if kind != 0x4E4F534A or 20 + n_json > len(data):
+        raise TsvecInputError(f"{p}: GLB has no valid JSON chunk")
+    try:
+        doc = json.loads(data[20 : 20 + n_json].decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        raise TsvecInputError(f"{p}: GLB's JSON chunk is not valid JSON") from None
+    if not isinstance(doc, dict):
+        raise TsvecInputError(f"{p}: GLB's JSON chunk is not an object")
+    bin_len = 0
+    off = 20 + ((n_json + 3) & ~3)
+    if off + 8 <= len(data):
+        bin_len = struct.unpack_from("<I", data, off)[0]
+    buffers = doc.get("buffers") or []
+    views = doc.get("bufferViews") or []
+    try:
+        for i, b in enumerate(buffers):
+            if isinstance(b, dict) and b.get("uri") is not None:
+                uri = str(b.get("uri"))
+                what = "a data URI" if uri.startswith("data:") else f"the file {Path(uri).name!r}"
+                raise TsvecInputError(
+                    f"{p}: GLB buffer {i} refers to {what}; only buffers embedded in the .glb are "
+                    "read (export as a single binary glTF)"
+                )
+        for i, a in enumerate(doc.get("accessors") or []):
+            count = int(a.get("count", 0))
+            per = _GLTF_COMPONENT_BYTES.get(int(a.get("componentType", 5126)), 4)
+            per *= _GLTF_TYPE_SIZE.get(str(a.get("type", "SCALAR")), 1)
+            if count < 0 or count > MAX_VERTICES:
+                raise TsvecInputError(
+                    f"{p}: GLB accessor {i} declares {count:,} elements, more than the "
+                    f"{MAX_VERTICES:,} accepted"
+                )
+            if "bufferView" not in a:
+                continue
+            v = views[int(a["bufferView"])]
+            avail = int(v.get("byteLength", 0)) - int(a.get("byteOffset", 0))
+            stride = int(v.get("byteStride", 0) or per)
+            need = 0 if count == 0 else (count - 1) * stride + per
+            end = int(v.get("byteOffset", 0)) + int(v.get("byteLength", 0))
+            if need > avail or end > bin_len:
+                raise TsvecInputError(
+                    f"{p}: corrupt GLB: accessor {i} declares {count:,} elements "
+                    f"({need:,} bytes) but its buffer holds {max(0, min(avail, bin_len)):,}"
+                )
+    except TsvecInputError:
+        raise
+    except (AttributeError, IndexError, KeyError, TypeError, ValueError):
+        raise TsvecInputError(f"{p}: GLB's accessors or buffer views are malformed") from None
 
 
 def _read_ply_header(p: Path) -> tuple[_PlyHeader, bytes]:
@@ -343,6 +521,7 @@ def load_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
         )
     if p.stat().st_size == 0:
         raise TsvecInputError(f"{p}: file is empty")
+    _precheck_mesh_file(p, ext)
     if ext == ".ply":
         # Check the header ourselves first: trimesh reports truncated/garbage PLYs unevenly.
         header, _ = _read_ply_header(p)

@@ -544,9 +544,22 @@ class Studio:
         want = self.options.initial_scene
         if want == "":
             return None
-        for s in srcs:
-            if want and (s.key == want or s.name == want):
-                return s
+        if want:
+            # The CLI's scene names (app.scenes): builtin:NAME, bench:NAME (= benchmark:NAME), or
+            # a bare NAME, which means the benchmark scene when both exist.
+            head, sep, rest = want.partition(":")
+            key = f"{'benchmark' if head == 'bench' else head}:{rest}" if sep else want
+            match = [s for s in srcs if s.key == key] or [s for s in srcs if s.name == want]
+            if match:
+                pick = next((s for s in match if s.kind == "benchmark"), match[0])
+                others = ", ".join(s.key for s in match if s is not pick)
+                log.info("scene %r: %s%s", want, pick.key, f" (also {others})" if others else "")
+                return pick
+            log.warning(
+                "scene %r is not in the scene list (%s); opening the default",
+                want,
+                ", ".join(s.key for s in srcs),
+            )
         for s in srcs:
             if s.kind == "builtin" and "pot" in s.name:
                 return s
