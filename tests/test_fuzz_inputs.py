@@ -629,3 +629,31 @@ def test_big_clouds_are_sampled_down_small_ones_refused(studio):
     assert studio.prepared is not None and studio.prepared.source.name == "big"
     assert len(studio.prepared.scene.points) == n_cap == 400
     assert studio.prepared.roi_from_file and studio.editor.n_painted > 0
+
+
+def test_large_uploads_parse_in_a_child_process(studio, monkeypatch):
+    """Uploads over ``parse_inline_mb`` are parsed in a child process (time and memory
+    limits, the GIL stays free for the server); the scene job reuses its arrays. Here every
+    upload goes to the child (threshold 0)."""
+    from app.studio.parse_child import parsed_path
+
+    monkeypatch.setattr(studio.options, "parse_inline_mb", 0.0)
+    # Refused in the child: the message still names the upload, not the server's path.
+    for name, data in (("bad.obj", b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n"),
+                       ("bad.glb", _valid_files()[".glb"][:-40])):  # fmt: skip
+        with pytest.raises(TsvecInputError) as ei:
+            studio.upload_mesh(name, data)
+        _assert_clean_message(str(ei.value), studio)
+        assert name in str(ei.value)
+    monkeypatch.setattr(studio.options, "parse_timeout_s", 0.05)
+    with pytest.raises(TsvecInputError, match="took more than 0.05 s to read"):
+        studio.upload_mesh("slow.obj", _valid_files()[".obj"])
+    left = [p.name for p in studio.upload_dir.iterdir() if "bad" in p.name or "slow" in p.name]
+    assert left == [], left
+    monkeypatch.setattr(studio.options, "parse_timeout_s", 120.0)
+    studio.upload_mesh("box.obj", _valid_files()[".obj"])
+    src = studio._uploads[-1]
+    assert parsed_path(src.path).is_file()  # what the child parsed, used by the scene job
+    assert studio.worker.wait_idle(240)
+    assert studio.prepared.source.key == src.key and studio.prepared.scene.mesh is not None
+    assert studio.prepared.scene.name == "box"

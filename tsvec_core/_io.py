@@ -555,6 +555,21 @@ def load_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
     return mesh
 
 
+def _precheck_upload(path: str | os.PathLike) -> None:
+    """The header-level checks of :func:`load_any` alone (declared counts, sizes), without
+    parsing the body: the studio runs them before handing a file to a child parser."""
+    p = _check_file(path)
+    ext = p.suffix.lower()
+    if ext not in MESH_EXTENSIONS:
+        raise TsvecInputError(f"{p}: unsupported extension '{ext}'")
+    if p.stat().st_size == 0:
+        raise TsvecInputError(f"{p}: file is empty")
+    if ext == ".ply":
+        _read_ply_header(p)
+    else:
+        _precheck_mesh_file(p, ext)
+
+
 def load_any(
     path: str | os.PathLike,
 ) -> tuple[trimesh.Trimesh | None, ColoredCloud | None]:

@@ -151,7 +151,12 @@ def load_scene(
     else:
         assert source.path is not None
         ctx.progress(f"Reading {source.path.name}…")
-        mesh, _cloud = load_any(source.path)
+        if source.kind == "upload":  # parsed at upload time (maybe in a child process)
+            from .parse_child import load_upload
+
+            mesh, _cloud = load_upload(source.path)
+        else:
+            mesh, _cloud = load_any(source.path)
         ctx.check_cancelled()
         ctx.progress(
             f"Sampling {scene_config.n_points} points and computing {scene_config.n_eig} "

@@ -66,6 +66,7 @@ from .jobs import (
     warm_up,
 )
 from .painting import ROI_THRESHOLD, CameraView, RoiEditor, SurfacePicker
+from .parse_child import load_parsed, parse_in_child, parsed_path
 from .results import ResultStore, restore_run, run_files, write_atomic
 from .viser_hooks import (
     gated_serve,
@@ -118,6 +119,8 @@ class StudioOptions:
         upload_inflight_mb: bytes of all unfinished uploads together (None: twice
             ``upload_cap_mb``); an upload that would go over is refused when it starts.
         upload_stall_s: an unfinished upload that sends nothing for this long is dropped.
+        parse_inline_mb, parse_timeout_s, parse_memory_mb: uploads larger than
+            ``parse_inline_mb`` are parsed in a child process limited to that time and memory.
     """
 
     data_dir: Path
@@ -142,6 +145,9 @@ class StudioOptions:
     health_timeout_s: float = 4.0
     upload_inflight_mb: float | None = None
     upload_stall_s: float = 120.0
+    parse_inline_mb: float = 1.0
+    parse_timeout_s: float = 120.0
+    parse_memory_mb: float = 3072.0
     cache_dir: Path | None = None
 
 
@@ -593,11 +599,16 @@ class Studio:
         # Parse it now (trimesh / our PLY reader, no JAX) so that a bad file is refused at once
         # with its own name, is not kept, and never reaches the worker or the current scene.
         shown = safe_upload_name(f.name)
-        mesh, cloud = _check_parses(path, shown)
+        if len(f.content) > float(self.options.parse_inline_mb) * 1e6:
+            # A large file is parsed in a child process (bounded time and memory; the GIL stays
+            # free for the event loop); the scene job reuses what it parsed.
+            mesh, cloud = _check_parses(path, shown, child=self.options)
+        else:
+            mesh, cloud = _check_parses(path, shown)
         if cloud is not None:
             need = min_scene_points(self._current_scene_config())
             if len(cloud.points) < need:
-                path.unlink(missing_ok=True)
+                _delete_upload(path)
                 raise TsvecInputError(
                     f"upload '{shown}': a cloud of {len(cloud.points)} points is too small: "
                     f"these settings need at least {need} (Preparation → Eigenfunctions + 2, "
@@ -625,7 +636,7 @@ class Studio:
                 break
             self._uploads.remove(old)
             if old.path is not None:
-                old.path.unlink(missing_ok=True)
+                _delete_upload(old.path)
         self.refresh_sources()
         self._source_dd.value = src.label
         self.notify("Upload", f"{f.name}: {len(f.content) / 1e6:.2f} MB received, preparing…")
@@ -1863,18 +1874,32 @@ def _user_errors(fn: Callable, path: Path, what: str):
         raise TsvecInputError(f"{what}: cannot read the file ({describe_exception(e)})") from None
 
 
-def _check_parses(path: Path, shown: str):
+def _check_parses(path: Path, shown: str, child: StudioOptions | None = None):
     """Parse an uploaded mesh / colored cloud (``(mesh, None)`` or ``(None, cloud)``); on
-    failure delete it and raise a clean error."""
-    from tsvec_core._io import load_any
+    failure delete it and raise a clean error. With ``child`` (the options giving its limits)
+    the file is parsed in a child process (app/studio/parse_child.py)."""
+    from tsvec_core._io import _precheck_upload, load_any
 
+    what = f"upload '{shown}'"
     try:
-        loaded = _user_errors(load_any, path, f"upload '{shown}'")
-        _check_declared_counts(path, f"upload '{shown}'")
+        if child is None:
+            loaded = _user_errors(load_any, path, what)
+        else:
+            _user_errors(_precheck_upload, path, what)  # header checks: no child for those
+            out = parse_in_child(path, shown=what, timeout_s=child.parse_timeout_s,
+                                 memory_mb=child.parse_memory_mb)  # fmt: skip
+            loaded = load_parsed(out)
+        _check_declared_counts(path, what)
     except BaseException:
-        path.unlink(missing_ok=True)
+        _delete_upload(path)
         raise
     return loaded
+
+
+def _delete_upload(path: Path) -> None:
+    """Remove an upload and what its parse left beside it."""
+    path.unlink(missing_ok=True)
+    parsed_path(path).unlink(missing_ok=True)
 
 
 def _check_declared_counts(path: Path, what: str) -> None:
