@@ -883,11 +883,18 @@ def split_list(values: Sequence[str] | None) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    from app.cli import OneLineParser  # bad arguments: one line, exit code 2
+
+    p = OneLineParser(
         prog="tsvec bench",
         description="Run the paper's benchmark (Table I): scenes x methods x seeds.",
     )
-    p.add_argument("--profile", choices=sorted(PROFILES), default="quick")
+    p.add_argument(
+        "--profile",
+        choices=sorted(PROFILES),
+        default="quick",
+        help="settings profile, see docs/benchmark.md (default: quick)",
+    )
     p.add_argument(
         "--scenes",
         nargs="+",

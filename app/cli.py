@@ -192,11 +192,11 @@ class _PlanProgress:
                 desc=self.method,
                 unit="it",
                 file=self.stream,
+                postfix={"V": V},
             )
-            self.bar.set_postfix(V=V)
             return
+        self.bar.set_postfix(V=V, refresh=False)
         self.bar.update(max(int(snap.iteration) - self.bar.n, 0))
-        self.bar.set_postfix(V=V)
 
     def close(self) -> None:
         if self.bar is not None:

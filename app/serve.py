@@ -81,7 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--scene",
         default=None,
-        help="scene to open on, e.g. 'pot', 'torus' or 'benchmark:bunny' (default: the pot)",
+        help="scene to open on: builtin:NAME, bench:NAME or a bare NAME (the benchmark scene "
+        "when both exist), e.g. 'pot', 'builtin:torus' or 'bench:bunny' (default: the pot)",
     )
     p.add_argument(
         "--points",
