@@ -15,8 +15,12 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
+from app.scenes import benchmark_data_dir, mesh_data_dir
 from tsvec_core._neighbors import knn
 from tsvec_core._scene import SceneConfig, load_benchmark_scene
+
+# The benchmark data where the app finds it ($TSVEC_DATA_DIR, ../shared beside the checkout, ...).
+DATA = {"data_dir": benchmark_data_dir(), "mesh_dir": mesh_data_dir()}
 
 
 def bench_knn(scene, n_queries: int = 20000, repeats: int = 10) -> None:
@@ -64,10 +68,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as cache:
         for name in args.scenes:
             t = time.perf_counter()
-            s = load_benchmark_scene(name, config=cfg, cache_dir=cache)
+            s = load_benchmark_scene(name, config=cfg, **DATA, cache_dir=cache)
             cold = time.perf_counter() - t
             t = time.perf_counter()
-            s2 = load_benchmark_scene(name, config=cfg, cache_dir=cache)
+            s2 = load_benchmark_scene(name, config=cfg, **DATA, cache_dir=cache)
             warm = time.perf_counter() - t
             assert not s.cache_hit and s2.cache_hit
             t = time.perf_counter()

@@ -32,11 +32,12 @@ import trimesh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from app.scenes import benchmark_data_dir, mesh_data_dir  # noqa: E402
 from tsvec_core._sdf import SdfConfig, train_sdf  # noqa: E402
 
-SHARED = ROOT / ".." / "shared"
-MESH_DIR = Path(os.environ.get("TSVEC_MESH_DIR", SHARED / "meshes"))
-DATA_DIR = Path(os.environ.get("TSVEC_DATA_DIR", SHARED / "benchmark_scenes"))
+# The benchmark data where the app finds it ($TSVEC_DATA_DIR / $TSVEC_MESH_DIR, ../shared, ...).
+MESH_DIR = mesh_data_dir() or Path("meshes")
+DATA_DIR = benchmark_data_dir() or Path("benchmark_scenes")
 
 
 def _normalise(p: np.ndarray, lo: np.ndarray, scale: float) -> np.ndarray:

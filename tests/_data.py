@@ -9,6 +9,7 @@ pointed at an empty folder) to prove that nothing else needs it.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -32,25 +33,30 @@ def _missing(paths: list[Path | None]) -> list[str]:
     return [str(p) for p in paths if p is None or not p.is_file()]
 
 
-def needs_files(*rels: str, what: str = "benchmark data") -> pytest.MarkDecorator:
-    """Skip unless every file (``benchmark_scenes/...`` / ``meshes/...``) is present."""
+def data_marks(*rels: str, what: str = "benchmark data") -> list[pytest.MarkDecorator]:
+    """Marks of a test that reads these files (``benchmark_scenes/...`` / ``meshes/...``): the
+    ``data`` marker (``pytest -m data`` selects them; .ci/run runs them with the data) and a
+    skip, with the reason, unless every file is present."""
     missing = _missing([data_file(r) for r in rels])
     reason = f"{what} not found ({', '.join(missing[:2])}{' …' if len(missing) > 2 else ''}); "
     reason += "set TSVEC_DATA_DIR / TSVEC_MESH_DIR or run `tsvec data fetch`"
-    return pytest.mark.skipif(bool(missing), reason=reason)
+    # TSVEC_REQUIRE_DATA=1 (.ci/run with the data present): missing files fail, never skip.
+    skip = bool(missing) and not os.environ.get("TSVEC_REQUIRE_DATA")
+    return [pytest.mark.data, pytest.mark.skipif(skip, reason=reason)]
 
 
-def needs_scene(name: str) -> pytest.MarkDecorator:
-    """Skip unless benchmark scene ``name``'s coloured PLY is present."""
-    return needs_files(f"benchmark_scenes/{BENCHMARK_SCENES[name][0]}", what=f"benchmark {name}")
+def needs_files(*rels: str, what: str = "benchmark data"):
+    """Decorator form of :func:`data_marks`."""
+    marks = data_marks(*rels, what=what)
+
+    def apply(fn):
+        for m in marks:
+            fn = m(fn)
+        return fn
+
+    return apply
 
 
-#: Every benchmark scene's coloured PLY.
-needs_all_scenes = needs_files(
-    *(f"benchmark_scenes/{ply}" for ply, _, _ in BENCHMARK_SCENES.values())
-)
-#: Every benchmark scene's SDF mesh (``restricted/`` ones excluded: not in every copy).
-needs_all_meshes = needs_files(
-    *(f"meshes/{m}" for _, m, _ in BENCHMARK_SCENES.values() if not m.startswith("restricted/")),
-    what="benchmark meshes",
-)
+def scene_marks(name: str) -> list[pytest.MarkDecorator]:
+    """:func:`data_marks` of benchmark scene ``name``'s coloured PLY (for ``pytest.param``)."""
+    return data_marks(f"benchmark_scenes/{BENCHMARK_SCENES[name][0]}", what=f"benchmark {name}")
