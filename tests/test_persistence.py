@@ -145,7 +145,7 @@ def test_kill_during_plan_keeps_finished_results(dirs):
     try:
         port = _port(tmp / "log2.txt", proc)
         log2 = (tmp / "log2.txt").read_text()
-        assert "event=results_restored count=1 removed_partial=3" in log2, log2
+        assert "event=results_restored count=1 removed_partial=2 quarantined=1" in log2, log2
         _wait(lambda: _ready(data, proc), 120, "the ball scene again", proc)
         assert _status(data)["runs"] == 1
         client = ViserWsClient(port)
@@ -165,6 +165,13 @@ def test_kill_during_plan_keeps_finished_results(dirs):
             proc.wait(10)
 
     assert not partial.exists() and not no_manifest.exists()
+    # A run folder without a manifest is not one of our crash leftovers: set aside, not deleted.
+    kept = results / ".quarantine" / no_manifest.name
+    assert (kept / "trajectory.json").read_text() == "{}"
+    assert (
+        "no manifest.json"
+        in (results / ".quarantine" / f"{no_manifest.name}.reason.txt").read_text()
+    )
     leftovers = [p for p in results.rglob("*") if ".tmp" in p.name]
     assert leftovers == []
     manifest = json.loads((first / "manifest.json").read_text())
@@ -189,3 +196,58 @@ def _plan_running(tmp: Path) -> bool:
     """The log shows a plan job started after the first result was saved."""
     text = (tmp / "log1.txt").read_text(errors="replace")
     return "Plan (tsvec): started" in text.rsplit("result saved", 1)[-1]
+
+
+# ---- the store on its own (no server) ---------------------------------------------------------
+def _store_with_runs(root: Path, n: int = 2):
+    from app.studio.results import ResultStore
+
+    store = ResultStore(root)
+    ids = []
+    for k in range(n):
+        rid = store.new_id("ball", "tsvec")
+        store.save_run(rid, {"trajectory.json": b'{"k": %d}' % k, "arrays.npz": b"x" * 64},
+                       {"status": "max_iters"})  # fmt: skip
+        ids.append(rid)
+    return store, ids
+
+
+def test_restore_checks_sha256_and_quarantines(tmp_path):
+    """A same-size byte flip, a renamed and a copied run folder: none is listed, none is
+    deleted (issue 14: the flip was listed and selected, the renamed folder deleted)."""
+    import shutil
+
+    from app.studio.results import ResultStore
+
+    root = tmp_path / "results"
+    store, (a, b) = _store_with_runs(root, 2)
+    traj = root / a / "trajectory.json"
+    data = bytearray(traj.read_bytes())
+    data[3] ^= 0x01  # same size, different bytes
+    traj.write_bytes(bytes(data))
+    renamed = root / "20300101-000000-0042-ball-tsvec"
+    os.rename(root / b, renamed)
+    store2, (c,) = _store_with_runs(tmp_path / "other", 1)
+    copy = root / "20300101-000000-0043-ball-tsvec"
+    shutil.copytree(store2.run_dir(c), copy)
+
+    reopened = ResultStore(root)
+    assert reopened.list() == []
+    why = dict(reopened.quarantined_at_start)
+    assert "sha256" in why[a] and "renamed or copied" in why[renamed.name], why
+    assert "renamed or copied" in why[copy.name]
+    q = root / ".quarantine"
+    assert bytes(data) == (q / a / "trajectory.json").read_bytes()  # kept as it was
+    assert (q / renamed.name / "manifest.json").is_file() and (q / copy.name).is_dir()
+    assert reopened.removed_at_start == []
+
+
+def test_damage_after_start_is_refused_on_read(tmp_path):
+    from tsvec_core._errors import TsvecInputError
+
+    store, (a,) = _store_with_runs(tmp_path / "results", 1)
+    assert store.file_path(a, "trajectory.json").read_bytes() == b'{"k": 0}'
+    (store.run_dir(a) / "trajectory.json").write_bytes(b'{"k": 9}')
+    with pytest.raises(TsvecInputError) as ei:
+        store.file_path(a, "trajectory.json")
+    assert "sha256" in str(ei.value) and str(tmp_path) not in str(ei.value)

@@ -14,14 +14,17 @@ Layout (``DATA_DIR/results/``)::
         joint_trajectory.json             only when the robot tab saved one (save_joint_result)
         manifest.json                     written LAST: format, id, created, files with sizes
       .tmp-…/                             a run being written (removed at start if left over)
+      .quarantine/<id>/, <id>.reason.txt  run folders that failed their checks at start
 
 Atomicity: a run is written into ``.tmp-<id>-<random>/`` (each file fsynced), the manifest last,
 then the folder is fsynced and renamed to ``<id>`` and the parent fsynced. A crash or ``kill -9``
 at any point leaves either a complete run folder or a ``.tmp-`` folder; :meth:`ResultStore.recover`
-(called when the store opens) deletes ``.tmp-`` folders and run folders whose manifest is missing,
-unreadable or names a file that is missing or has the wrong size. Files added later (the joint
-trajectory) are written as ``.name.tmp`` + fsync + rename, then the manifest is replaced the same
-way, so the manifest only ever lists complete files.
+(called when the store opens) deletes ``.tmp-`` folders and ``.*.tmp`` files, and moves to
+``.quarantine/`` (never deletes) run folders whose manifest is missing, unreadable, names another
+id (renamed or copied folder) or lists a file that is missing or differs in size or sha256. Each
+stored file is checked against its sha256 again when it is read (downloads). Files added later
+(the joint trajectory) are written as ``.name.tmp`` + fsync + rename, then the manifest is
+replaced the same way, so the manifest only ever lists complete files.
 
 Nothing here unpickles: ``np.load(..., allow_pickle=False)``.
 """
@@ -49,6 +52,7 @@ from tsvec_core._trajectory_io import to_jsonable, utc_now
 log = logging.getLogger("tsvec.studio.results")
 
 MANIFEST = "manifest.json"
+QUARANTINE = ".quarantine"  # run folders that failed their checks at start (kept, not listed)
 FORMAT = "tsvec-result"
 VERSION = 1
 _ID_RE = re.compile(r"^[0-9]{8}-[0-9]{6}-[0-9]{4}-[A-Za-z0-9_.-]{1,80}$")
@@ -102,26 +106,33 @@ class ResultStore:
         self.root.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         self._seq = 0
+        self.quarantined_at_start: list[tuple[str, str]] = []  # (folder, why)
         self.removed_at_start = self.recover()
 
     # ---- crash recovery ---------------------------------------------------------------------
     def recover(self) -> list[str]:
-        """Delete leftovers of interrupted writes; returns the names removed.
+        """Clean up after interrupted writes and set damaged runs aside; returns the names of
+        the leftovers removed.
 
-        Removed: ``.tmp-*`` folders, run folders without a valid manifest, and ``.*.tmp`` files
-        inside valid run folders. Anything else in ``root`` is left alone (and logged).
+        Removed (our own crash leftovers): ``.tmp-*`` folders and ``.*.tmp`` files. A run
+        folder whose manifest is missing, unreadable, names another id (the folder was renamed
+        or copied) or lists a file that is missing or differs in size or sha256 is **never
+        deleted**: it is moved to ``.quarantine/`` with a ``.reason.txt`` beside it
+        (:attr:`quarantined_at_start`). Anything else in ``root`` is left alone (and logged).
         """
         removed: list[str] = []
         for entry in sorted(self.root.iterdir()):
             name = entry.name
+            if name == QUARANTINE:
+                continue
             if entry.is_dir() and not entry.is_symlink():
                 if name.startswith(".tmp-"):
                     shutil.rmtree(entry, ignore_errors=True)
                     removed.append(name)
                 elif _ID_RE.match(name):
-                    if self._read_manifest(entry) is None:
-                        shutil.rmtree(entry, ignore_errors=True)
-                        removed.append(name)
+                    m, why = self._check_run(entry, verify=True)
+                    if m is None:
+                        self._quarantine(entry, why)
                     else:
                         for f in entry.iterdir():
                             if f.name.startswith(".") and f.name.endswith(".tmp"):
@@ -136,25 +147,66 @@ class ResultStore:
             log.warning("results: removed %d partial entries: %s", len(removed), removed)
         return removed
 
-    def _read_manifest(self, run_dir: Path) -> dict[str, Any] | None:
-        """The manifest of a run folder if it is valid and every file it lists is complete."""
+    def _quarantine(self, run_dir: Path, why: str) -> None:
+        """Move a run folder that cannot be trusted to ``.quarantine/`` (kept, not listed)."""
+        qdir = self.root / QUARANTINE
+        qdir.mkdir(exist_ok=True)
+        dest = qdir / run_dir.name
+        k = 1
+        while dest.exists() or dest.with_name(dest.name + ".reason.txt").exists():
+            dest = qdir / f"{run_dir.name}.{k}"
+            k += 1
+        try:
+            os.rename(run_dir, dest)
+            dest.with_name(dest.name + ".reason.txt").write_text(f"{_now()} {why}\n")
+        except OSError as e:
+            log.error("results: cannot quarantine %s (%s): %s", run_dir.name, why, e)
+            return
+        self.quarantined_at_start.append((run_dir.name, why))
+        log.warning(
+            "results: %s set aside in %s/: %s",
+            run_dir.name,
+            QUARANTINE,
+            why,
+            extra={"event": "result_quarantined", "result_id": run_dir.name, "why": why},
+        )
+
+    def _check_run(self, run_dir: Path, *, verify: bool) -> tuple[dict[str, Any] | None, str]:
+        """``(manifest, "")`` for a complete run folder, else ``(None, why)``. ``verify``
+        also compares every file's sha256 with the manifest."""
         try:
             m = json.loads((run_dir / MANIFEST).read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            return None, "no manifest.json"
         except (OSError, UnicodeDecodeError, ValueError):
-            return None
-        if not isinstance(m, dict) or m.get("format") != FORMAT or m.get("id") != run_dir.name:
-            return None
+            return None, "manifest.json is unreadable"
+        if not isinstance(m, dict) or m.get("format") != FORMAT:
+            return None, "manifest.json is not a tsvec-result manifest"
+        if m.get("id") != run_dir.name:
+            return None, (
+                f"its manifest belongs to {str(m.get('id'))[:100]!r} (the folder was renamed or "
+                "copied)"
+            )
         files = m.get("files")
         if not isinstance(files, dict):
-            return None
+            return None, "manifest.json lists no files"
         for fname, info in files.items():
             try:
                 check_file_name(fname)
-                if (run_dir / fname).stat().st_size != int(info["bytes"]):
-                    return None
+                size = (run_dir / fname).stat().st_size
+                if size != int(info["bytes"]):
+                    return None, f"{fname} has {size} bytes, the manifest says {info['bytes']}"
+                if verify and info.get("sha256") and _sha256(run_dir / fname) != info["sha256"]:
+                    return None, f"{fname} does not match its sha256 (damaged or edited)"
+            except FileNotFoundError:
+                return None, f"{fname} is missing"
             except (OSError, KeyError, TypeError, ValueError, TsvecInputError):
-                return None
-        return m
+                return None, f"manifest entry {str(fname)[:100]!r} is malformed"
+        return m, ""
+
+    def _read_manifest(self, run_dir: Path) -> dict[str, Any] | None:
+        """The manifest of a run folder if it is valid and every file it lists is complete."""
+        return self._check_run(run_dir, verify=False)[0]
 
     # ---- writing ----------------------------------------------------------------------------
     def new_id(self, scene: str, method: str) -> str:
@@ -248,17 +300,32 @@ class ResultStore:
         return out
 
     def file_path(self, result_id: str, name: str) -> Path:
-        """Path of a listed file of a run (TsvecInputError for anything not in its manifest)."""
+        """Path of a listed file of a run, checked against its sha256 (TsvecInputError for
+        anything not in its manifest or damaged since; the message names no server path)."""
         check_file_name(name)
         run_dir = self.run_dir(result_id)
         m = self._read_manifest(run_dir)
         if m is None or name not in m["files"]:
-            raise TsvecInputError(f"result {result_id} has no file {name!r}")
+            raise TsvecInputError(f"stored result {result_id} has no file {name!r}")
+        want = m["files"][name].get("sha256") if isinstance(m["files"][name], dict) else None
+        if want and _sha256(run_dir / name) != want:
+            raise TsvecInputError(
+                f"stored result {result_id}: {name} does not match its sha256 (damaged on disk "
+                "since it was saved)"
+            )
         return run_dir / name
 
     def load_arrays(self, result_id: str) -> dict[str, np.ndarray]:
         with np.load(self.file_path(result_id, "arrays.npz"), allow_pickle=False) as z:
             return {k: np.asarray(z[k]) for k in z.files}
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def npz_bytes(**arrays: np.ndarray) -> bytes:

@@ -1544,6 +1544,7 @@ class Studio:
                 "event": "results_restored",
                 "count": restored,
                 "removed_partial": len(self.results.removed_at_start),
+                "quarantined": len(self.results.quarantined_at_start),
                 "dir": str(self.results.root),
             },
         )
