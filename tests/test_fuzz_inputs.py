@@ -657,3 +657,39 @@ def test_large_uploads_parse_in_a_child_process(studio, monkeypatch):
     assert studio.worker.wait_idle(240)
     assert studio.prepared.source.key == src.key and studio.prepared.scene.mesh is not None
     assert studio.prepared.scene.name == "box"
+
+
+def test_no_server_path_reaches_a_browser(studio, monkeypatch):
+    """Messages that would carry a server path (a results folder that cannot be written, a
+    file the core names with its path) reach the browser without it."""
+    import time
+
+    from _viser_ws import ViserWsClient
+    from test_studio_server import FakePlan
+
+    import tsvec_core._plan
+
+    c = ViserWsClient(studio.port)
+    try:
+        c.uuid("Plan")
+        root = studio.results.root
+
+        def refuse(*a, **k):
+            raise PermissionError(13, "Permission denied", str(root / ".tmp-20300101-x"))
+
+        monkeypatch.setattr(studio.results, "save_run", refuse)
+        monkeypatch.setattr(tsvec_core._plan, "plan", FakePlan(chunks=2, dt=0.0))
+        studio.editor.set(np.ones(len(studio.editor.roi), np.float32))
+        studio.submit_plan(dataclasses.replace(studio.plan_request(), n_particles=2, steps=8))
+        assert studio.worker.wait_idle(60)
+        studio.notify("Scene", f"{studio.upload_dir / 'ab12-x.obj'}: cannot parse", error=True)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 10 and len(c.notifications) < 2:
+            time.sleep(0.05)
+        bodies = [str(n.get("props", {}).get("body", "")) for n in c.notifications]
+        assert any("could not save run" in b and "Permission denied" in b for b in bodies), bodies
+        assert any(b.startswith("ab12-x.obj: cannot parse") for b in bodies), bodies
+        for b in bodies:
+            assert str(studio.data_dir) not in b and str(root) not in b and "/tmp/" not in b, b
+    finally:
+        c.close()

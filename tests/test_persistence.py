@@ -251,3 +251,43 @@ def test_damage_after_start_is_refused_on_read(tmp_path):
     with pytest.raises(TsvecInputError) as ei:
         store.file_path(a, "trajectory.json")
     assert "sha256" in str(ei.value) and str(tmp_path) not in str(ei.value)
+
+
+def test_upload_cap_holds_on_disk_across_restarts(tmp_path_factory):
+    """uploads/ left by earlier runs: the newest 20 are listed again, older ones, unfinished
+    writes and orphaned parse results are deleted at start."""
+    import dataclasses
+    import shutil
+
+    from _tiny_studio import make_tiny_studio
+
+    from app.studio.server import MAX_UPLOADS_LISTED
+
+    s = make_tiny_studio(tmp_path_factory)
+    data = s.data_dir
+    s.close()
+    up = data / "uploads"
+    box = trimesh.creation.box().export(file_type="obj").encode()
+    for k in range(MAX_UPLOADS_LISTED + 5):
+        p = up / f"{k:08x}-box{k}.obj"
+        p.write_bytes(box)
+        os.utime(p, (1_000_000 + k, 1_000_000 + k))
+    (up / "0000abcd-half.obj.part").write_bytes(box[:10])
+    (up / "0000abce-gone.obj.parsed.npz").write_bytes(b"x")
+    kept_parse = up / f"{MAX_UPLOADS_LISTED + 4:08x}-box{MAX_UPLOADS_LISTED + 4}.obj.parsed.npz"
+    kept_parse.write_bytes(b"x")
+
+    from app.studio.server import Studio
+
+    s2 = Studio(dataclasses.replace(s.options, port=0))
+    try:
+        names = sorted(p.name for p in up.iterdir())
+        uploads = [n for n in names if n.endswith(".obj")]
+        assert len(uploads) == MAX_UPLOADS_LISTED
+        assert uploads[0] == f"{5:08x}-box5.obj"  # the five oldest went
+        assert kept_parse.name in names and len(names) == MAX_UPLOADS_LISTED + 1
+        listed = [src.label for src in s2._all_sources() if src.kind == "upload"]
+        assert len(listed) == MAX_UPLOADS_LISTED and "upload: box24.obj" in listed
+    finally:
+        s2.close()
+        shutil.rmtree(up, ignore_errors=True)

@@ -126,6 +126,13 @@ def test_many_clients_paint_and_plan(studio):
     assert any("over the 1 MB limit" in str(n) for n in big.notifications), big.notifications
     assert "load-test-big" not in studio.server.gui._current_file_upload_states
 
+    # Painting from five browsers at once never races on scene handles (issue 14: 49 x
+    # "Paint: RuntimeError: Cannot assign to 'visible' on a removed IcosphereHandle").
+    races = [
+        n for c in clients for n in c.notifications
+        if "Error" in str(n.get("props", {}).get("body", "")) and "Paint" in str(n)
+    ]  # fmt: skip
+    assert not races, races[:3]
     for c in clients:
         assert c.error is None, c.error
         assert c.n_frames > 10, "a client stopped receiving updates"

@@ -24,6 +24,7 @@ import hmac
 import json
 import logging
 import os
+import re
 import secrets
 import tempfile
 import threading
@@ -43,6 +44,7 @@ from . import draw
 from .access import AccessPolicy
 from .catalog import (
     DEFAULT_UPLOAD_CAP_MB,
+    MESH_EXTENSIONS,
     STATIC_MESH_DIR,
     UNITS,
     SceneSource,
@@ -66,7 +68,7 @@ from .jobs import (
     warm_up,
 )
 from .painting import ROI_THRESHOLD, CameraView, RoiEditor, SurfacePicker
-from .parse_child import load_parsed, parse_in_child, parsed_path
+from .parse_child import PARSED_SUFFIX, load_parsed, parse_in_child, parsed_path
 from .results import ResultStore, restore_run, run_files, write_atomic
 from .viser_hooks import (
     gated_serve,
@@ -84,6 +86,27 @@ _TERMINAL = ("done", "cancelled", "error")
 UP_AXES = ("+y", "+z", "+x", "-y", "-z", "-x")
 TRAJECTORY_FORMATS = ("json", "csv", "npz")
 MAX_UPLOADS_LISTED = 20  # uploaded meshes kept in the scene list (and in uploads/)
+
+
+_ABS_PATH = re.compile(r"(?<![\w.:/~])~?/(?:[^\s/'\"`()]+/)+([^\s/'\"`()]*)")
+
+
+def scrub_paths(text: str) -> str:
+    """``text`` with every absolute server path cut to its last component (``/srv/data/
+    uploads/ab12-x.obj`` -> ``ab12-x.obj``): messages for browsers never reveal the server's
+    file layout. URLs (``http://…``) are left alone."""
+    return _ABS_PATH.sub(lambda m: m.group(1) or "…", text)
+
+
+def _scene_serialized(fn: Callable) -> Callable:
+    """Run a Studio drawing method under ``Studio._scene_lock``."""
+
+    @functools.wraps(fn)
+    def wrapped(self, *args, **kwargs):
+        with self._scene_lock:
+            return fn(self, *args, **kwargs)
+
+    return wrapped
 
 
 @dataclasses.dataclass
@@ -200,7 +223,12 @@ class Studio:
         )
         self._probe_secret = secrets.token_urlsafe(24)  # /healthz's own websocket
         self._rules: dict[int, Rule] = {}  # id(handle) -> the core's check
+        # Scene nodes are drawn from viser's callback threads (two browsers painting at once),
+        # the worker and the pump: one lock, so that no thread replaces a node another is still
+        # configuring ("Cannot assign to 'visible' on a removed IcosphereHandle").
+        self._scene_lock = threading.RLock()
         self._drop_stalled_uploads: Callable[[], None] = lambda: None
+        self._uploads: list[SceneSource] = []  # uploaded meshes in the scene menu
         with gated_serve(self._http_gate) as installed:
             self.server = viser.ViserServer(
                 host=options.host, port=options.port, label=options.label, verbose=False
@@ -220,6 +248,7 @@ class Studio:
         self._register_pointer()
         self.server.on_client_connect(self._on_connect)
         self._limit_uploads()
+        self._restore_uploads()
         self._restore_results()
         self._pump = threading.Thread(target=self._pump_loop, name="tsvec-pump", daemon=True)
         self._pump.start()
@@ -268,6 +297,7 @@ class Studio:
         (log.warning if error else log.info)(
             "%s: %s", title, body, extra={"event": "notify", "error": bool(error)}
         )
+        title, body = scrub_paths(str(title)), scrub_paths(str(body))  # never a server path
         clients = [client] if client is not None else list(self.server.get_clients().values())
         for c in clients:
             try:
@@ -448,7 +478,8 @@ class Studio:
                     self._robot_tab = add_robot_tab(tab, self)
                 except Exception as e:
                     log.error("robot tab failed:\n%s", traceback.format_exc())
-                    gui.add_markdown(f"Robot tab unavailable: {describe_exception(e)}")
+                    why = scrub_paths(describe_exception(e))
+                    gui.add_markdown(f"Robot tab unavailable: {why}")
 
         self._apply_plan_defaults(self.options.plan_defaults)
         self._wire_callbacks()
@@ -615,32 +646,57 @@ class Studio:
                     "and the footprint's neighbours); upload a denser cloud or lower them"
                 )
         del mesh, cloud
-        name = path.name.split("-", 1)[-1].rsplit(".", 1)[0]
-        src = SceneSource(
-            key=f"upload:{path.name}",
-            label=f"upload: {f.name}"[:60],
-            kind="upload",
-            name=name,
-            path=path,
-            units="unitless",
-            description=f"uploaded file {path.name.split('-', 1)[-1]}",
-        )
-        if not hasattr(self, "_uploads"):
-            self._uploads: list[SceneSource] = []
+        src = _upload_source(path)
         self._uploads.append(src)
+        self._trim_uploads()
+        self.refresh_sources()
+        self._source_dd.value = src.label
+        self.notify("Upload", f"{shown}: {len(f.content) / 1e6:.2f} MB received, preparing…")
+        return self.load_source(src)
+
+    def _trim_uploads(self) -> None:
+        """At most MAX_UPLOADS_LISTED uploads, listed and on disk (oldest go first; never the
+        scene that is loaded)."""
         with self._lock:
             current = self.prepared.source.key if self.prepared is not None else None
-        while len(self._uploads) > MAX_UPLOADS_LISTED:  # bounded list and uploads/ folder
+        while len(self._uploads) > MAX_UPLOADS_LISTED:
             old = next((u for u in self._uploads if u.key != current), None)
             if old is None:
                 break
             self._uploads.remove(old)
             if old.path is not None:
                 _delete_upload(old.path)
-        self.refresh_sources()
-        self._source_dd.value = src.label
-        self.notify("Upload", f"{f.name}: {len(f.content) / 1e6:.2f} MB received, preparing…")
-        return self.load_source(src)
+
+    def _restore_uploads(self) -> None:
+        """List the uploads kept from earlier runs (newest MAX_UPLOADS_LISTED) and enforce the
+        cap on disk: older uploads, unfinished writes (``.part``) and parse results without
+        their upload are deleted, so ``uploads/`` never grows across restarts."""
+        files, removed = [], 0
+        for p in self.upload_dir.iterdir():
+            if not p.is_file() or p.is_symlink():
+                continue
+            if p.name.endswith(PARSED_SUFFIX):
+                if not p.with_name(p.name[: -len(PARSED_SUFFIX)]).is_file():
+                    p.unlink(missing_ok=True)
+                    removed += 1
+            elif _UPLOAD_NAME.match(p.name) and p.suffix.lower() in MESH_EXTENSIONS:
+                files.append(p)
+            else:  # .part, .tmp, anything the studio did not write
+                p.unlink(missing_ok=True)
+                removed += 1
+        files.sort(key=lambda p: p.stat().st_mtime)
+        for p in files[:-MAX_UPLOADS_LISTED]:
+            _delete_upload(p)
+            removed += 1
+        self._uploads = [_upload_source(p) for p in files[-MAX_UPLOADS_LISTED:]]
+        if removed or self._uploads:
+            log.info(
+                "uploads: %d kept, %d removed",
+                len(self._uploads),
+                removed,
+                extra={"event": "uploads_restored", "count": len(self._uploads),
+                       "removed": removed},
+            )  # fmt: skip
 
     def _current_scene_config(self) -> Any:
         return dataclasses.replace(
@@ -1176,6 +1232,7 @@ class Studio:
             except Exception:
                 log.exception("live redraw failed (continuing)")
 
+    @_scene_serialized
     def _redraw_live(self, force: bool = False) -> None:
         with self._lock:
             snap, seq = self._live, self._live_seq
@@ -1231,10 +1288,12 @@ class Studio:
         out[..., 4:] = picker.lift(out[..., 4:], 1.5 * picker.spacing)
         return out
 
+    @_scene_serialized
     def _clear_plan_nodes(self) -> None:
         for name in ("/plan/particles", "/plan/best", "/result", "/paint/cursor"):
             self.server.scene.remove_by_name(name)
 
+    @_scene_serialized
     def _draw_scene_geometry(self) -> None:
         with self._lock:
             p = self.prepared
@@ -1267,6 +1326,7 @@ class Studio:
             )
         return draw.roi_colors(editor.roi if editor is not None else np.zeros(0))
 
+    @_scene_serialized
     def _draw_points(self) -> None:
         with self._lock:
             p = self.prepared
@@ -1288,6 +1348,7 @@ class Studio:
             point_shape="circle",
         )
 
+    @_scene_serialized
     def _draw_cursor(self, hit) -> None:
         self.server.scene.add_icosphere(
             "/paint/cursor",
@@ -1313,8 +1374,9 @@ class Studio:
             # A diverged run is listed (its last finite state) but the previous result stays
             # selected: the user asked for a plan, not for a broken one to replace a good one.
             select = not keep_previous
-        self.server.scene.remove_by_name("/plan/particles")
-        self.server.scene.remove_by_name("/plan/best")
+        with self._scene_lock:
+            self.server.scene.remove_by_name("/plan/particles")
+            self.server.scene.remove_by_name("/plan/best")
         self._plan_progress.value = 100.0 if not run.cancelled else self._plan_progress.value
         self._live_md.content = (
             f"{'Cancelled' if run.cancelled else 'Finished'}: {run.iterations} iterations in "
@@ -1362,6 +1424,7 @@ class Studio:
         """Call ``cb(run)`` whenever the selected run changes (for the robot tab)."""
         self._run_selected_cbs.append(cb)
 
+    @_scene_serialized
     def _draw_results(self) -> None:
         with self._lock:
             run, p = self.selected_run, self.prepared
@@ -1385,7 +1448,7 @@ class Studio:
         )
         meta = self._run_meta.get(run.run_id, {})
         if meta.get("result_id"):
-            self._metrics_md.content += f"\n\nSaved in `results/{meta['result_id']}/`"
+            self._metrics_md.content += f"\n\nStored as result `{meta['result_id']}`"
         if not same_scene:
             self._metrics_md.content += (
                 f"\n\n_Planned on **{run.scene_name}**: load that scene to see the trajectory "
@@ -1486,7 +1549,13 @@ class Studio:
                 )
             except Exception as e:
                 log.error("saving run %d failed:\n%s", run.run_id, traceback.format_exc())
-                self.notify("Results", f"could not save run #{run.run_id}: {e}", error=True)
+                why = e.strerror if isinstance(e, OSError) and e.strerror else describe_exception(e)
+                self.notify(
+                    "Results",
+                    f"could not save run #{run.run_id}: {why} (the results folder; the server "
+                    "log has the details). The run stays in this session.",
+                    error=True,
+                )
         with self._lock:
             self._run_meta[run.run_id] = meta
 
@@ -1895,6 +1964,23 @@ def _check_parses(path: Path, shown: str, child: StudioOptions | None = None):
         _delete_upload(path)
         raise
     return loaded
+
+
+_UPLOAD_NAME = re.compile(r"^[0-9a-f]{8}-[A-Za-z0-9._-]{1,100}$")  # what store_upload writes
+
+
+def _upload_source(path: Path) -> SceneSource:
+    """The scene-menu entry of a stored upload ``<8 hex>-<safe name>``."""
+    shown = path.name.split("-", 1)[-1]
+    return SceneSource(
+        key=f"upload:{path.name}",
+        label=f"upload: {shown}"[:60],
+        kind="upload",
+        name=shown.rsplit(".", 1)[0],
+        path=path,
+        units="unitless",
+        description=f"uploaded file {shown}",
+    )
 
 
 def _delete_upload(path: Path) -> None:
