@@ -187,10 +187,14 @@ def test_studio_plan_tab_and_caches_match_the_cli(tmp_path_factory, monkeypatch)
         assert studio._method_dd.value == args.method
         assert studio._n_particles.value == cfg.n_particles
         assert studio._iters.value == cfg.iters
-        assert (
-            studio.cache_dir == cache.resolve()
-        )  # the folder `tsvec plan --cache-dir` defaults to
-        assert any(cache.iterdir())  # the tiny scene's basis/SDF went there
+        assert studio.cache_dir == cache.resolve()  # where `tsvec plan --cache-dir` defaults to
+        # The CLI's path (app.scenes, default cache folder) finds what the studio prepared: the
+        # same mesh and settings hit the basis cache and the SDF cache, nothing is prepared again.
+        ball = next(s for s in studio.sources if s.name == "ball")
+        scene = scenes.resolve_scene(str(ball.path), config=studio.scene_config)
+        assert scene.cache_hit
+        _, report = scenes.scene_sdf(scene, studio.sdf_config)
+        assert report.cached
     finally:
         studio.close()
 
