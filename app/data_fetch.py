@@ -465,7 +465,9 @@ def select(scenes: Sequence[str] | None) -> list[DataFile]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    from app.cli import DefaultsHelpFormatter, OneLineParser
+
+    p = OneLineParser(
         prog="tsvec data fetch",
         description=(
             "Download the benchmark scenes (tsvec ergodic_dataset) and the SDF meshes from their "
@@ -473,7 +475,7 @@ def build_parser() -> argparse.ArgumentParser:
             "DATA_DIR/benchmark_scenes and DATA_DIR/meshes. Files already present and verified "
             "are skipped. See docs/data.md for sources and licences."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument(
         "--data-dir",
@@ -483,14 +485,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--base-url",
         default=os.environ.get("TSVEC_DATA_BASE_URL") or None,
-        help=f"fetch from this mirror instead of {DEFAULT_BASE_URL}; the file's URL path is "
-        "appended unchanged [env TSVEC_DATA_BASE_URL]",
+        help=f"fetch from this mirror instead of {DEFAULT_BASE_URL} (the default); the file's "
+        "URL path is appended unchanged [env TSVEC_DATA_BASE_URL]",
     )
     p.add_argument(
         "--scene",
         action="append",
         metavar="NAME",
-        help=f"only this scene's files (repeatable); one of: {', '.join(SCENES)}",
+        help="only these scenes' files (repeatable, or comma-separated; default: all); "
+        f"names: {', '.join(SCENES)}",
     )
     p.add_argument("--force", action="store_true", help="fetch again even if a file verifies")
     p.add_argument("--list", action="store_true", help="print the file table and exit")
@@ -503,7 +506,12 @@ def fetch_main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        entries = select(args.scene)
+        scenes = [n.strip() for item in args.scene or () for n in item.split(",") if n.strip()]
+        # `bench:NAME` as everywhere else a benchmark scene is named (app/scenes.py).
+        scenes = [
+            n.split(":", 1)[1] if n.startswith(("bench:", "benchmark:")) else n for n in scenes
+        ]
+        entries = select(scenes or None)
     except ValueError as e:
         print(f"tsvec data fetch: {e}", file=sys.stderr)
         return 2

@@ -199,7 +199,10 @@ def test_studio_plan_tab_and_caches_match_the_cli(tmp_path_factory, monkeypatch)
         studio.close()
 
 
-@pytest.mark.parametrize("argv", [["plan", "--help"], ["bench", "--help"], ["serve", "--help"]])
+@pytest.mark.parametrize(
+    "argv",
+    [["plan", "--help"], ["bench", "--help"], ["serve", "--help"], ["data", "fetch", "--help"]],
+)
 def test_help_prints_real_defaults(argv, capsys):
     with pytest.raises(SystemExit) as e:
         main(argv)
@@ -216,6 +219,17 @@ def test_plan_help_shows_each_default_once(capsys):
     assert "(default: fast)" in out and "(default: tsvec)" in out and "(default: 0)" in out
     assert f"(default: {defaults.cache_dir()})" in out
     assert "steps T: 100 / 200" in out  # the preset table
+
+
+def test_data_fetch_scene_list_takes_commas_and_prefixes(capsys):
+    from app import data_fetch
+
+    assert data_fetch.fetch_main(["--list", "--scene", "spot,bench:torus", "--scene", "hand"]) == 0
+    listed = [line.split("\t")[0] for line in capsys.readouterr().out.splitlines()]
+    want = {"spot", "torus", "hand"}
+    assert sorted(listed) == sorted(f.path for f in data_fetch.FILES if f.scene in want)
+    assert data_fetch.fetch_main(["--list", "--scene", "spot,teapot"]) == 2
+    assert "unknown --scene teapot" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------- progress
