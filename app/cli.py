@@ -32,6 +32,10 @@ class OneLineParser(argparse.ArgumentParser):
     """argparse that reports a bad argument as one line (no usage dump) with exit code 2."""
 
     def error(self, message: str):  # type: ignore[override]
+        if message.startswith("argument --") and message.endswith("expected one argument"):
+            # argparse reads a value that starts with '-' (--weights -1,1,1,1) as an option.
+            opt = message.split()[1].split("/")[0].rstrip(":")
+            message += f" (a value that starts with '-' must be attached: {opt}=VALUE)"
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
@@ -203,6 +207,35 @@ class _PlanProgress:
             self.bar.close()
 
 
+def _check_out(out: str) -> None:
+    """Fail at once if ``--out`` cannot be written: its folder must exist (one inside the
+    working directory is created when needed, never one elsewhere) and take a new file."""
+    import tempfile
+
+    from tsvec_core import TsvecInputError
+
+    path = os.path.abspath(out)
+    folder = os.path.dirname(path)
+    if os.path.isdir(path):
+        raise TsvecInputError(f"--out {out}: is a folder; give a file name")
+    if not os.path.isdir(folder):
+        inside = os.path.commonpath([folder, os.getcwd()]) == os.getcwd()
+        if not inside or os.path.exists(folder):
+            raise TsvecInputError(
+                f"--out {out}: the folder {folder} does not exist (create it first)"
+            )
+        os.makedirs(folder)  # a sub-folder of the working directory, as asked
+    try:  # the folder must accept a new file (/proc, read-only mounts, permissions)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".tsvec-out-check-"):
+            pass
+    except OSError as exc:
+        raise TsvecInputError(
+            f"--out {out}: cannot create a file in {folder} ({exc.strerror or exc})"
+        ) from None
+    if os.path.exists(path) and not os.access(path, os.W_OK):
+        raise TsvecInputError(f"--out {out}: the file exists and is not writable")
+
+
 def plan_main(argv: Sequence[str] | None = None) -> int:
     args = plan_parser().parse_args(argv)
     from tsvec_core import (
@@ -243,6 +276,8 @@ def plan_main(argv: Sequence[str] | None = None) -> int:
                 raise TsvecInputError(f"--weights: {exc}") from exc
         if args.out and os.path.splitext(args.out)[1].lower() not in (".json", ".csv", ".npz"):
             raise TsvecInputError(f"--out {args.out}: use a .json, .csv or .npz file name")
+        if args.out:
+            _check_out(args.out)  # before planning: a bad --out must not cost a whole plan
         scene = resolve_scene(
             args.scene,
             mesh=args.mesh,

@@ -399,6 +399,9 @@ def gui_fuzz_cases() -> list[tuple[str, object]]:
     """``(widget label, value)`` pairs a browser must not be able to store."""
     cases = [(label, v) for label in NUMBER_FIELDS for v in BAD_NUMBERS]
     cases += [(label, v) for label, vs in BAD_CHOICES.items() for v in vs]
+    # Finite but absurd (issue 14: Longest side 1e308 was accepted); over the caps.
+    cases += [("Longest side", v) for v in (1e308, 1e20, 0.0, 2e6)]
+    cases += [("Particles", 513), ("Steps T", 2001), ("Step size", 50.0), ("Seed", 2**31)]
     return cases
 
 
@@ -455,6 +458,8 @@ def test_bad_gui_values_via_websocket(studio):
             _assert_clean_message(b, studio)
         assert any("Seed: 1e+300 is outside [0, 2147483647]; kept" in b for b in bodies), bodies
         assert any("Units: 'furlong' is not one of" in b for b in bodies)
+        assert any("Longest side: 1e+308 is outside [1e-09, 1e+06]" in b for b in bodies), bodies
+        assert any("Step size: step=50.0 must be a number in" in b for b in bodies), bodies
         assert len(bystander.notifications) == n_by0, "the other browser was told"
         # A new browser gets the full state; health is fine; a valid value is echoed.
         newcomer = ViserWsClient(studio.port)
@@ -693,3 +698,33 @@ def test_no_server_path_reaches_a_browser(studio, monkeypatch):
             assert str(studio.data_dir) not in b and str(root) not in b and "/tmp/" not in b, b
     finally:
         c.close()
+
+
+def test_cli_out_and_negative_values_fail_before_planning(tmp_path, capsys, monkeypatch):
+    """``--out`` is checked before the scene is even read (the scene here does not exist, so an
+    --out error proves the order); no folder is created outside the working directory."""
+    from app.cli import _check_out, main
+
+    missing = tmp_path / "no_such_scene.obj"
+    gone = f"/nonexistent_tsvec_{os.getpid()}"
+    for out, expect in ((f"{gone}/x.json", "does not exist"), ("/proc/x.json", "cannot create"),
+                        (str(tmp_path), "use a .json"), (f"{tmp_path}/d.json/", "")):  # fmt: skip
+        if out.endswith("/"):
+            (tmp_path / "d.json").mkdir()
+            out, expect = out.rstrip("/"), "is a folder"
+        rc = main(["plan", "--scene", str(missing), "--quiet", "--out", out])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and len(err.splitlines()) == 1 and "--out" in err and expect in err, err
+    assert not os.path.exists(gone)
+    # argparse takes "-1,1,1,1" for an option: the message says how to pass it.
+    with pytest.raises(SystemExit) as ei:
+        main(["plan", "--scene", str(missing), "--weights", "-1,1,1,1"])
+    err = capsys.readouterr().err.strip()
+    assert ei.value.code == 2 and "--weights=VALUE" in err and len(err.splitlines()) == 1, err
+    rc = main(["plan", "--scene", str(missing), "--quiet", "--weights=-1,1,1,1"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "smooth=-1.0 must be" in err, err
+    # Inside the working directory a missing sub-folder is created (the user named it).
+    monkeypatch.chdir(tmp_path)
+    _check_out("runs/today/x.json")
+    assert (tmp_path / "runs" / "today").is_dir() and not list((tmp_path / "runs/today").iterdir())

@@ -86,6 +86,7 @@ _TERMINAL = ("done", "cancelled", "error")
 UP_AXES = ("+y", "+z", "+x", "-y", "-z", "-x")
 TRAJECTORY_FORMATS = ("json", "csv", "npz")
 MAX_UPLOADS_LISTED = 20  # uploaded meshes kept in the scene list (and in uploads/)
+MIN_SIZE, MAX_SIZE = 1e-9, 1e6  # "Longest side" in the scene's units (1e6 m = 1000 km)
 
 
 _ABS_PATH = re.compile(r"(?<![\w.:/~])~?/(?:[^\s/'\"`()]+/)+([^\s/'\"`()]*)")
@@ -363,7 +364,12 @@ class Studio:
             with gui.add_folder("Units and size"):
                 self._units_dd = gui.add_dropdown("Units", UNITS, initial_value="unitless")
                 self._size_num = gui.add_number(
-                    "Longest side", 1.0, min=1e-9, step=0.001, hint="In the units above"
+                    "Longest side",
+                    1.0,
+                    min=MIN_SIZE,
+                    max=MAX_SIZE,
+                    step=0.001,
+                    hint="In the units above",
                 )
                 self._units_btn = gui.add_button("Apply units and size")
             with gui.add_folder("View", expand_by_default=False):
@@ -804,8 +810,12 @@ class Studio:
             raise TsvecInputError("no scene loaded")
         units = self._units_dd.value
         size = float(self._size_num.value)
-        if not (np.isfinite(size) and size > 0):
-            raise TsvecInputError(f"Longest side must be a positive number, got {size}")
+        if not (np.isfinite(size) and MIN_SIZE <= size <= MAX_SIZE):
+            raise TsvecInputError(
+                f"Longest side must be a number in [{MIN_SIZE:g}, {MAX_SIZE:g}], got {size:g}"
+            )
+        if units not in UNITS:
+            raise TsvecInputError(f"Units must be one of {', '.join(UNITS)}, got {units!r}")
         sc = prepared.scene
         k = size / float(sc.scale)
         # Rescaling the mesh frame leaves the object frame (and so the basis, SDF and any
