@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import types
 from collections.abc import Callable
 from typing import Any
 
@@ -31,6 +32,29 @@ from ._problem import Problem, farthest_roi_pair, initial_trajectories
 
 METHODS = ("tsvec", "se", "gn", "batch-gn", "lbfgs", "ipopt")
 PARTICLE_METHODS = ("tsvec", "se", "batch-gn")
+STEIN_METHODS = ("tsvec", "se")
+
+# The two TSVEC/SE update rules (docs/formulation.md, "Convergent TSVEC"). Step control and the
+# polish phase are TSVEC's (they need the Gauss–Newton preconditioner); SE keeps the plain SVGD
+# step and only takes the kernel and the stopping rule.
+VARIANTS: dict[str, dict[str, Any]] = {
+    "robust": dict(
+        kernel="trajectory",
+        step_control=True,
+        polish=True,
+        repulsion_half_life=0.0,
+        stop_window=20,
+        stop_tol=1e-3,
+    ),
+    "paper": dict(
+        kernel="timestep",
+        step_control=False,
+        polish=False,
+        repulsion_half_life=0.0,
+        stop_window=0,
+        stop_tol=1e-3,
+    ),
+}
 
 _PAPER = {
     "tsvec": dict(n_particles=100, iters=1000, step=0.1),
@@ -69,8 +93,16 @@ class PlanConfig:
     tol: float = 1e-4
     precond: str = "structured"
     kernel_normalize: str = "mean"
-    kernel: str = "timestep"
     kernel_rank: int | None = 32
+    # TSVEC/SE update rule: "robust" (convergent, default) or "paper" (the literal update). The
+    # settings below left at None take the variant's value (:data:`VARIANTS`) in validated().
+    variant: str = "robust"
+    kernel: str | None = None
+    step_control: bool | None = None
+    polish: bool | None = None
+    repulsion_half_life: float | None = None
+    stop_window: int | None = None
+    stop_tol: float | None = None
     time_limit: float | None = None
     ipopt_hessian: str = "limited-memory"
     report_every: float = 0.3
@@ -79,13 +111,19 @@ class PlanConfig:
     def paper(cls, method: str = "tsvec", **overrides: Any) -> PlanConfig:
         """The paper's settings (100 particles, 1000 TSVEC / 9999 SE iterations, …)."""
         _check_method(method)
-        return cls(method=method, **{**_PAPER[method], **overrides}).validated()
+        return cls(method=method, **{**_PAPER[method], **overrides})._checked()
 
     @classmethod
     def fast(cls, method: str = "tsvec", **overrides: Any) -> PlanConfig:
         """A preset for an ordinary 2-core CPU: fewer particles and iterations."""
         _check_method(method)
-        return cls(method=method, **{**_FAST[method], **overrides}).validated()
+        return cls(method=method, **{**_FAST[method], **overrides})._checked()
+
+    def _checked(self) -> PlanConfig:
+        """Validated, but settings left to the variant stay None (so that replacing ``variant``
+        later still changes them); :meth:`validated` fills them in."""
+        v = self.validated()
+        return dataclasses.replace(v, **{k: getattr(self, k) for k in VARIANTS[v.variant]})
 
     def validated(self) -> PlanConfig:
         """Return a checked copy (single-trajectory methods get N = 1, no noise)."""
@@ -113,8 +151,23 @@ class PlanConfig:
             num("time_limit", 0.1, 1e6)
         if self.precond not in ("structured", "exact"):
             raise TsvecInputError(f"precond={self.precond!r} must be 'structured' or 'exact'")
+        if self.variant not in VARIANTS:
+            raise TsvecInputError(f"variant={self.variant!r} must be one of {', '.join(VARIANTS)}")
+        resolved = {
+            k: (v if getattr(self, k) is None else getattr(self, k))
+            for k, v in VARIANTS[self.variant].items()
+        }
+        if self.method not in ("tsvec",):
+            resolved.update(step_control=False, polish=False)
+        self = dataclasses.replace(self, **resolved)
         if self.kernel not in ("timestep", "trajectory"):
             raise TsvecInputError(f"kernel={self.kernel!r} must be 'timestep' or 'trajectory'")
+        for flag in ("step_control", "polish"):
+            if not isinstance(getattr(self, flag), bool):
+                raise TsvecInputError(f"{flag}={getattr(self, flag)!r} must be true or false")
+        num("repulsion_half_life", 0.0, 1e9)
+        num("stop_window", 0, 1_000_000, True)
+        num("stop_tol", 0.0, 1.0)
         if self.kernel_rank is not None:
             num("kernel_rank", 1, 1000, True)
         if self.kernel_normalize not in ("mean", "sum"):
@@ -122,7 +175,11 @@ class PlanConfig:
         if self.ipopt_hessian not in ("limited-memory", "exact"):
             raise TsvecInputError(f"ipopt_hessian={self.ipopt_hessian!r}: 'limited-memory'|'exact'")
         cfg = dataclasses.replace(
-            self, n_particles=int(self.n_particles), iters=int(self.iters), seed=int(self.seed)
+            self,
+            n_particles=int(self.n_particles),
+            iters=int(self.iters),
+            seed=int(self.seed),
+            stop_window=int(self.stop_window),
         )
         if cfg.method not in PARTICLE_METHODS:
             cfg = dataclasses.replace(cfg, n_particles=1, init_noise=0.0)
@@ -139,32 +196,44 @@ def _check_method(method: str) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class Snapshot:
-    """Progress of a running plan (numpy, object frame)."""
+    """Progress of a running plan (numpy, object frame).
+
+    ``poses``/``V`` are the current iterate; ``best_V`` is every particle's lowest V so far and
+    ``best`` the particle holding the lowest of them, whose trajectory is ``best_poses``: what
+    the run returns if it stops now.
+    """
 
     method: str
     iteration: int
     total: int
-    poses: np.ndarray  # (N, T, 7) wxyz_xyz
-    V: np.ndarray  # (N,)
-    terms: dict[str, np.ndarray]  # V_s, V_a, V_f, V_e, V: (N,)
+    poses: np.ndarray  # (N, T, 7) wxyz_xyz, current iterate
+    V: np.ndarray  # (N,) current energies
+    terms: dict[str, np.ndarray]  # V_s, V_a, V_f, V_e, V: (N,) of each particle's best iterate
     best: int
     elapsed: float
-    V_history: np.ndarray  # (k,) best V per iteration so far
+    V_history: np.ndarray  # (k,) lowest V seen after each iteration so far (non-increasing)
+    best_V: np.ndarray  # (N,) lowest V of each particle so far
+    best_poses: np.ndarray  # (T, 7) the overall best iterate so far
+    phase: str = ""  # tsvec: "stein" or "polish"
 
 
 @dataclasses.dataclass(frozen=True)
 class PlanResult:
-    """Outcome of :func:`plan` (object frame; ``metrics`` in mesh units, see ``_metrics``)."""
+    """Outcome of :func:`plan` (object frame; ``metrics`` in mesh units, see ``_metrics``).
+
+    ``particles``/``V``/``terms`` are each particle's *best* iterate seen during the run (for GN
+    that is its last); ``best_poses`` is the lowest of them; ``last_particles`` the final iterate.
+    """
 
     method: str
     config: PlanConfig
     best_poses: np.ndarray  # (T, 7)
     best_index: int
-    particles: np.ndarray  # (N, T, 7)
-    V: np.ndarray  # (N,) final energies
+    particles: np.ndarray  # (N, T, 7) best iterate per particle
+    V: np.ndarray  # (N,) their energies
     terms: dict[str, np.ndarray]  # (N,) each
-    V_history: np.ndarray  # (K,) best V after each iteration
-    V_history_all: np.ndarray  # (K, N)
+    V_history: np.ndarray  # (K,) lowest V seen after each iteration (non-increasing)
+    V_history_all: np.ndarray  # (K, N) every particle's V at each iteration
     time_history: np.ndarray  # (K,) seconds since the start
     iterations: int
     status: str  # converged | max_iters | cancelled | diverged | time_limit
@@ -172,6 +241,7 @@ class PlanResult:
     wall_time: float
     metrics: dict[str, Any]
     initial_poses: np.ndarray  # (N, T, 7)
+    last_particles: np.ndarray | None = None  # (N, T, 7) final iterate
 
     @property
     def cancelled(self) -> bool:
@@ -209,6 +279,8 @@ def plan(
         on_progress: called with a :class:`Snapshot` after each chunk; ``False`` cancels.
         units: the mesh's units, for the metrics.
         initial: optional initial trajectories (N, T, 7) instead of the straight line.
+
+    Returns the best iterate seen (per particle and overall), also when cancelled.
     """
     if isinstance(method, PlanConfig):
         if config is not None:
@@ -232,43 +304,62 @@ def plan(
     return _plan_chunked(problem, config, X0, on_progress, units)
 
 
-def _plan_chunked(problem, config, X0, on_progress, units) -> PlanResult:
+def stein_params(config: PlanConfig) -> SteinParams:
+    """The Stein optimiser's parameters for a validated TSVEC/SE config."""
+    return SteinParams(
+        step=config.step,
+        kernel_length=config.kernel_length,
+        damping=config.damping,
+        preconditioned=(config.method == "tsvec"),
+        precond=config.precond,
+        kernel_normalize=config.kernel_normalize,
+        kernel=config.kernel,
+        kernel_rank=None if config.kernel_rank is None else int(config.kernel_rank),
+        step_control=bool(config.step_control),
+        repulsion_half_life=float(config.repulsion_half_life),
+        polish=bool(config.polish),
+        stop_window=int(config.stop_window),
+        stop_tol=float(config.stop_tol),
+        gn=GNParams(damping=config.damping, tol=config.tol),
+    )
+
+
+def _method_fns(problem: Problem, config: PlanConfig, X0j: jax.Array):
+    """(initial state, chunk(state, best, n)) of a chunked method."""
     m = config.method
-    X0j = jnp.asarray(X0)
     if m in ("gn", "batch-gn"):
         params = GNParams(damping=config.damping, tol=config.tol)
         state = _jit_gn_init(problem, X0j, params)
-        chunk = lambda s, n: _jit_gn_chunk(problem, s, params, n)  # noqa: E731
-    elif m in ("tsvec", "se"):
-        params = SteinParams(
-            step=config.step,
-            kernel_length=config.kernel_length,
-            damping=config.damping,
-            preconditioned=(m == "tsvec"),
-            precond=config.precond,
-            kernel_normalize=config.kernel_normalize,
-            kernel=config.kernel,
-            kernel_rank=None if config.kernel_rank is None else int(config.kernel_rank),
-        )
-        state = _jit_stein_init(problem, X0j)
-        chunk = lambda s, n: _jit_stein_chunk(problem, s, params, n)  # noqa: E731
-    else:  # lbfgs
-        state = _jit_lbfgs_init(problem, X0j)
-        tol = jnp.float32(config.tol)
-        chunk = lambda s, n: _jit_lbfgs_chunk(problem, s, tol, n)  # noqa: E731
+        return state, lambda s, b, n: _jit_gn_chunk(problem, s, params, n, b)
+    if m in STEIN_METHODS:
+        params = stein_params(config)
+        state = _jit_stein_init(problem, X0j, params)
+        return state, lambda s, b, n: _jit_stein_chunk(problem, s, params, n, b)
+    state = _jit_lbfgs_init(problem, X0j)
+    tol = jnp.float32(config.tol)
+    return state, lambda s, b, n: _jit_lbfgs_chunk(problem, s, tol, n, b)
 
+
+def _phase(config: PlanConfig, state: Any) -> str:
+    if config.method != "tsvec":
+        return ""
+    return "polish" if int(state.phase) == 1 else "stein"
+
+
+def _plan_chunked(problem, config, X0, on_progress, units) -> PlanResult:
+    m = config.method
+    state, chunk = _method_fns(problem, config, jnp.asarray(X0))
+    best = _common.Best.of(state.X, state.V)
     t0 = time.perf_counter()
     hist: list[np.ndarray] = []
     times: list[float] = []
     done_iters, n_chunk, status, message = 0, 1, "max_iters", ""
-    per_iter: float | None = None
     n_calls = 0
     while done_iters < config.iters:
         n = min(n_chunk, config.iters - done_iters, _common.MAX_CHUNK)
         tc = time.perf_counter()
-        new_state, h, taken = chunk(state, jnp.int32(n))
-        h = np.asarray(h)
-        taken = int(taken)
+        state, best, h, taken, diverged = chunk(state, best, jnp.int32(n))
+        taken, diverged = int(taken), bool(diverged)
         dt = time.perf_counter() - tc
         n_calls += 1
         if n_calls >= 2 and taken > 0:  # the first call includes compilation
@@ -276,38 +367,29 @@ def _plan_chunked(problem, config, X0, on_progress, units) -> PlanResult:
             n_chunk = int(np.clip(config.report_every / max(per_iter, 1e-6), 1, _common.MAX_CHUNK))
         elif n_calls == 1:
             n_chunk = 1
-        h = h[:taken]
-        finite = np.all(np.isfinite(np.asarray(new_state.V))) and np.all(
-            np.isfinite(np.asarray(new_state.X))
-        )
-        if not finite:
-            good = np.all(np.isfinite(h), axis=1)
-            status = "diverged"
-            message = (
-                f"{m}: the energy became non-finite at iteration {done_iters + taken}; "
-                "stopped and kept the last finite iterate (try a smaller step or other weights)"
-            )
-            # Keep the previous chunk's state: h rows after the first bad one are dropped.
-            first_bad = int(np.argmin(good)) if not good.all() else taken
-            h = h[:first_bad]
         now = time.perf_counter() - t0
+        h = np.asarray(h)[:taken]
         if len(h):
             start = times[-1] if times else 0.0
             times.extend(np.linspace(start, now, len(h) + 1)[1:].tolist())
             hist.extend(list(h))
             done_iters += len(h)
-        if status == "diverged":
+        # The chunk keeps the last finite state itself; here it is only reported.
+        if diverged:
+            status = "diverged"
+            message = (
+                f"{m}: the energy became non-finite at iteration {done_iters + 1}; "
+                "stopped and kept the best finite iterate (try a smaller step or other weights)"
+            )
             break
-        state = new_state
-        stopped = m not in ("tsvec", "se") and bool(np.all(np.asarray(state.done)))
+        stopped = bool(np.all(np.asarray(state.done)))
         if stopped:
             status = "converged"
         if on_progress is not None:
-            snap = _snapshot(problem, m, np.asarray(state.X), done_iters, config.iters, now, hist)
+            snap = _snapshot(problem, m, state, best, done_iters, config, now, hist)
             if on_progress(snap) is False:
-                status = "cancelled" if not stopped else status
                 if not stopped:
-                    message = f"{m}: cancelled at iteration {done_iters}"
+                    status, message = "cancelled", f"{m}: cancelled at iteration {done_iters}"
                 break
         if stopped:
             break
@@ -319,10 +401,18 @@ def _plan_chunked(problem, config, X0, on_progress, units) -> PlanResult:
     iters = done_iters
     if m in ("gn", "batch-gn", "lbfgs"):
         iters = int(np.max(np.asarray(state.iters)))
+    if status == "converged" and m in STEIN_METHODS:
+        message = (
+            f"{m}: converged after {iters} iterations (best V improved by less than "
+            f"{config.stop_tol:g} over {config.stop_window} iterations"
+            + (", after the polish phase" if _phase(config, state) == "polish" else "")
+            + ")"
+        )
     return _result(
         problem,
         config,
         X0,
+        np.asarray(best.X),
         np.asarray(state.X),
         hist,
         times,
@@ -334,25 +424,39 @@ def _plan_chunked(problem, config, X0, on_progress, units) -> PlanResult:
     )
 
 
-def _snapshot(problem, method, X, it, total, elapsed, hist) -> Snapshot:
-    terms = _np_terms(problem, X)
-    V = terms["V"]
-    best = int(np.nanargmin(np.where(np.isfinite(V), V, np.inf)))
-    vh = np.array([np.nanmin(r) for r in hist]) if hist else np.zeros(0)
+def _best_history(hist: list[np.ndarray], V0: np.ndarray | None = None) -> np.ndarray:
+    """Lowest V seen after each iteration (non-increasing), from per-iteration V rows."""
+    if not hist:
+        return np.zeros(0)
+    rows = np.asarray(hist, np.float64).reshape(len(hist), -1)
+    lowest = np.min(np.where(np.isfinite(rows), rows, np.inf), axis=1)
+    if V0 is not None:
+        lowest = np.concatenate([[np.min(V0)], lowest])
+    return np.minimum.accumulate(lowest)[1 if V0 is not None else 0 :]
+
+
+def _snapshot(problem, method, state, best, it, config, elapsed, hist) -> Snapshot:
+    best_X = np.asarray(best.X)
+    terms = _np_terms(problem, best_X)
+    best_V = np.asarray(best.V, np.float64)
+    b = int(np.argmin(np.where(np.isfinite(best_V), best_V, np.inf)))
     return Snapshot(
         method=method,
         iteration=it,
-        total=total,
-        poses=X.copy(),
-        V=V,
+        total=config.iters,
+        poses=np.asarray(state.X).copy(),
+        V=np.asarray(state.V, np.float64),
         terms=terms,
-        best=best,
+        best=b,
         elapsed=elapsed,
-        V_history=vh,
+        V_history=_best_history(hist, best_V),
+        best_V=best_V,
+        best_poses=best_X[b].copy(),
+        phase=_phase(config, state),
     )
 
 
-def _result(problem, config, X0, X, hist, times, iters, status, message, wall, units):
+def _result(problem, config, X0, X, X_last, hist, times, iters, status, message, wall, units):
     terms = _np_terms(problem, X)
     V = terms["V"]
     best = int(np.argmin(np.where(np.isfinite(V), V, np.inf)))
@@ -370,7 +474,7 @@ def _result(problem, config, X0, X, hist, times, iters, status, message, wall, u
         particles=X.copy(),
         V=V,
         terms=terms,
-        V_history=np.nanmin(H, axis=1) if len(H) else np.zeros(0),
+        V_history=_best_history(hist),
         V_history_all=H,
         time_history=np.asarray(times),
         iterations=iters,
@@ -379,6 +483,7 @@ def _result(problem, config, X0, X, hist, times, iters, status, message, wall, u
         wall_time=wall,
         metrics=metrics,
         initial_poses=np.asarray(X0),
+        last_particles=np.asarray(X_last).copy(),
     )
 
 
@@ -386,17 +491,29 @@ def _plan_ipopt(problem, config, X0, on_progress, units) -> PlanResult:
     t0 = time.perf_counter()
     seen: list[float] = []
     last = {"t": -1e9, "cancel": False}
+    # IPOPT is not monotone in V (barrier and filter steps): keep the best iterate it visits.
+    best = {"X": np.asarray(X0[:1], np.float32), "V": np.array([np.inf])}
 
     def on_iterate(it, X, V):
         seen.append(V)
+        if np.isfinite(V) and V < best["V"][0]:
+            best["X"], best["V"] = np.asarray(X, np.float32)[None].copy(), np.array([V])
         if on_progress is None:
             return True
         now = time.perf_counter() - t0
         if now - last["t"] < config.report_every:
             return True
         last["t"] = now
+        current = types.SimpleNamespace(X=np.asarray(X)[None], V=np.array([V]))
         snap = _snapshot(
-            problem, "ipopt", X[None], it, config.iters, now, [np.array([v]) for v in seen]
+            problem,
+            "ipopt",
+            current,
+            _common.Best(X=best["X"], V=best["V"]),
+            it,
+            config,
+            now,
+            [np.array([v]) for v in seen],
         )
         if on_progress(snap) is False:
             last["cancel"] = True
@@ -422,4 +539,7 @@ def _plan_ipopt(problem, config, X0, on_progress, units) -> PlanResult:
         status = "max_iters"
     else:
         status = "converged"
-    return _result(problem, config, X0, X[None], hist, t_hist, iters, status, "", wall, units)
+    X_best = best["X"] if np.isfinite(best["V"][0]) else np.asarray(X, np.float32)[None]
+    return _result(
+        problem, config, X0, X_best, X[None], hist, t_hist, iters, status, "", wall, units
+    )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import jax_dataclasses as jdc
 
 from .. import _energy
 from .._problem import Problem
@@ -41,22 +42,47 @@ def finite_or(x: jax.Array, fallback: jax.Array) -> jax.Array:
 MAX_CHUNK = 64
 
 
-def run_chunk(step_fn, state, n_steps, values_fn, done_fn):
-    """Apply ``step_fn`` up to ``n_steps`` (≤ MAX_CHUNK, traced) times, stopping once ``done_fn``.
+@jdc.pytree_dataclass
+class Best:
+    """Best iterate seen so far, per particle: X (N, T, 7) and its energy V (N,)."""
 
-    Returns (state, history (MAX_CHUNK, N) with NaN past the last step, steps taken).
+    X: jax.Array
+    V: jax.Array
+
+    @staticmethod
+    def of(X: jax.Array, V: jax.Array) -> Best:
+        return Best(X=X, V=jnp.where(jnp.isfinite(V), V, jnp.inf))
+
+
+def run_chunk(step_fn, state, n_steps, best: Best):
+    """Apply ``step_fn`` up to ``n_steps`` (≤ MAX_CHUNK, traced) times, tracking the best iterate.
+
+    ``state`` is any optimiser state with ``X`` (N, T, 7), ``V`` (N,) and ``done`` (any shape;
+    the chunk ends once all of it is true). A step whose X or V is not finite is not applied:
+    the chunk ends with the last finite state and ``diverged`` set, so the caller never has to
+    roll back. ``best`` is updated after every step (a particle's best only improves).
+
+    Returns (state, best, history (MAX_CHUNK, N) of V with NaN past the last step, steps taken,
+    diverged).
     """
-    N = values_fn(state).shape[0]
-    hist = jnp.full((MAX_CHUNK, N), jnp.nan, values_fn(state).dtype)
+    N = state.V.shape[0]
+    hist = jnp.full((MAX_CHUNK, N), jnp.nan, state.V.dtype)
 
     def cond(c):
-        i, s, _ = c
-        return (i < n_steps) & ~done_fn(s)
+        i, s, _, _, bad = c
+        return (i < n_steps) & ~jnp.all(s.done) & ~bad
 
     def body(c):
-        i, s, h = c
-        s = step_fn(s)
-        return i + 1, s, h.at[i].set(values_fn(s))
+        i, s, b, h, _ = c
+        s_new = step_fn(s)
+        ok = jnp.all(jnp.isfinite(s_new.V)) & jnp.all(jnp.isfinite(s_new.X))
+        s = jax.tree_util.tree_map(lambda new, old: jnp.where(ok, new, old), s_new, s)
+        better = s.V < b.V
+        b = Best(X=jnp.where(better[:, None, None], s.X, b.X), V=jnp.where(better, s.V, b.V))
+        h = h.at[i].set(jnp.where(ok, s.V, jnp.nan))
+        return i + ok.astype(jnp.int32), s, b, h, ~ok
 
-    i, state, hist = jax.lax.while_loop(cond, body, (jnp.int32(0), state, hist))
-    return state, hist, i
+    i, state, best, hist, bad = jax.lax.while_loop(
+        cond, body, (jnp.int32(0), state, best, hist, jnp.bool_(False))
+    )
+    return state, best, hist, i, bad

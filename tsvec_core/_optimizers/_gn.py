@@ -56,7 +56,7 @@ def gn_init(problem: Problem, X0: jax.Array, params: GNParams) -> GNState:
     )
 
 
-def _gn_step_one(problem: Problem, params: GNParams, X, V, mu, done, iters):
+def gn_step_one(problem: Problem, params: GNParams, X, V, mu, done, iters):
     lin = _energy.linearize(problem, X)
     g = _energy.gradient(lin)
     band = _linalg.add_diagonal(_energy.gn_band(lin), mu)
@@ -98,18 +98,18 @@ def _gn_step_one(problem: Problem, params: GNParams, X, V, mu, done, iters):
     )
 
 
-def gn_chunk(problem: Problem, state: GNState, params: GNParams, n_steps: jax.Array):
+def gn_chunk(problem: Problem, state: GNState, params: GNParams, n_steps: jax.Array, best):
     """Up to ``n_steps`` GN iterations for every trajectory (stops early once all have stopped).
 
-    Returns (state, V history (MAX_CHUNK, N), steps taken).
+    See :func:`_common.run_chunk` for the outputs.
     """
 
     def step(s: GNState) -> GNState:
         out = jax.lax.map(
-            lambda a: _gn_step_one(problem, params, *a),
+            lambda a: gn_step_one(problem, params, *a),
             (s.X, s.V, s.mu, s.done, s.iters),
             batch_size=MAP_BATCH,
         )
         return GNState(*out)
 
-    return run_chunk(step, state, n_steps, lambda s: s.V, lambda s: jnp.all(s.done))
+    return run_chunk(step, state, n_steps, best)

@@ -47,9 +47,9 @@ def lbfgs_init(problem: Problem, X0: jax.Array, memory: int = 10) -> LbfgsState:
 
 
 def lbfgs_chunk(
-    problem: Problem, state: LbfgsState, tol: jax.Array, n_steps: jax.Array, memory: int = 10
+    problem: Problem, state: LbfgsState, tol: jax.Array, n_steps: jax.Array, best, memory: int = 10
 ):
-    """Up to ``n_steps`` L-BFGS iterations; returns (state, V history (MAX_CHUNK, 1), steps)."""
+    """Up to ``n_steps`` L-BFGS iterations (see :func:`_common.run_chunk` for the outputs)."""
     fun = _fun(problem)
     solver = _solver(memory)
     value_and_grad = optax.value_and_grad_from_state(fun)
@@ -73,4 +73,4 @@ def lbfgs_chunk(
             iters=s.iters + 1,
         )
 
-    return run_chunk(step, state, n_steps, lambda s: s.V, lambda s: jnp.all(s.done))
+    return run_chunk(step, state, n_steps, best)

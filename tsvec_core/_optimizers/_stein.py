@@ -1,29 +1,42 @@
 """Stein variational gradient descent on SE(3)^T: TSVEC (preconditioned) and Stein Ergodic (SE).
 
-Particles ``X_1 … X_N`` (trajectories of T poses) target ``p(X) ∝ exp(−V(X))``. With the kernel
+Particles ``X_1 … X_N`` (trajectories of T poses) target ``p(X) ∝ exp(−V(X))``. The Stein
+direction at particle j, transported into its tangent space (paper Eqs. phi, psi), is
 
-    k(X, X') = (1/T) Σ_t exp(−‖x_t ⊖ x'_t‖² / l)                 (paper: sum over t; see below)
+    φ_j = (1/N) Σ_i Ad_{X_j⁻¹ X_i} [ k_ij (−∇V(X_i)) + β ∇_1 k(X_i, X_j) ]   (per waypoint Ad),
 
-the Stein direction at particle j, transported into its tangent space (paper Eqs. phi, psi), is
+with β = 1 (the paper) or an annealed repulsion weight. Kernels (``kernel``):
 
-    φ_j = (1/N) Σ_i Ad_{X_j⁻¹ X_i} [ k_ij (−∇V(X_i)) + ∇_1 k(X_i, X_j) ]   (per waypoint Ad).
+* ``"trajectory"`` (default of the ``robust`` variant; the authors' code):
+  ``k(X, X') = exp(−Σ_t ‖x_t ⊖ x'_t‖² / l)``;
+* ``"timestep"`` (the paper's text, ``paper`` variant): ``k = (1/T) Σ_t exp(−‖x_t ⊖ x'_t‖² / l)``
+  (``kernel_normalize="sum"`` drops the 1/T).
 
 SE uses ``X_j ← X_j ⊕ τ φ_j``. TSVEC solves with the block-diagonal preconditioner of Detommaso
 et al. extended to SE(3) (paper Eq. for α):
 
-    S_j = (1/N) Σ_i [ k_ij² (H_i + μI) + ĝ_ij ĝ_ijᵀ ],   ĝ_ij = Ad_{X_j⁻¹X_i} ∇_1 k(X_i, X_j),
-    S_j α_j = φ_j,   X_j ← X_j ⊕ τ α_j,
+    S_j = (1/N) Σ_i [ k_ij² (H_i + μ_j I) + β² ĝ_ij ĝ_ijᵀ ],   ĝ_ij = Ad_{X_j⁻¹X_i} ∇_1 k(X_i, X_j),
+    S_j α_j = φ_j,   X_j ← X_j ⊕ τ_j α_j,
 
 with ``H_i = J_iᵀJ_i`` the Gauss–Newton matrix of particle i (not transported, as in the paper).
 
-``kernel="trajectory"`` uses the authors' code's whole-trajectory form
-``k = exp(−Σ_t ‖x_t ⊖ x'_t‖² / l)`` instead (it decays much faster with distance; see
-docs/benchmark.md for the measured difference). ``kernel_rank=M`` keeps only the M largest
-kernel-gradient rows ĝ_ij in the structured S_j (None = all N, exact).
+The paper's update (``step_control=False``) uses a fixed τ and μ = 1e-3. With
+``step_control=True`` (default ``robust`` variant, docs/formulation.md "Convergent TSVEC") each
+particle keeps its own damping μ_j (Levenberg–Marquardt rule): the trial ``X_j ⊕ τ α_j`` is
+accepted only if it does not raise V_j; an accepted step divides μ_j by ``damping_down⁻¹``, a
+rejected one keeps X_j and multiplies μ_j by ``damping_up``. With ``polish=True`` the run
+switches, once the particles no longer interact (max_{i≠j} k_ij < ``polish_interaction``) or the
+best V has stagnated over ``stop_window`` iterations, to independent damped Gauss–Newton steps
+with backtracking (the GN baseline's step) from every particle: the end phase of TSVEC, where
+α_j → −(H_j + μ)⁻¹∇V_j anyway, done with a line search instead of τ = 0.1.
 
-Kernel normalisation: the paper writes the plain sum over t, for which ``k(X, X) = T`` and the
-preconditioned step shrinks by 1/T (α ≈ −H⁻¹∇V / k); with the mean, ``k(X, X) = 1`` and the
-paper's τ = 0.1 is a tenth of a Gauss–Newton step. ``kernel_normalize="sum"`` restores the sum.
+Stopping (``stop_window > 0``): every ``stop_window`` iterations the best V seen is compared with
+the one ``stop_window`` iterations earlier; a relative improvement under ``stop_tol`` ends the
+Stein phase (into polish when enabled) or the run. The polish phase also ends when every
+particle has met GN's own rule (relative decrease < ``gn.tol``).
+
+``kernel_rank=M`` keeps only the M largest kernel-gradient rows ĝ_ij in the structured S_j (None
+= all N, exact).
 
 Structured solve (``precond="structured"``, default): ``S_j`` is block-banded (smoothness,
 alignment, attachment: ``Σ_i k_ij² A_i`` computed exactly) plus low rank: the kernel outer
@@ -43,30 +56,64 @@ import jax_dataclasses as jdc
 
 from .. import _energy, _lie, _linalg
 from .._problem import Problem
-from ._common import STEIN_BATCH, batched_energy, batched_linearize, run_chunk
+from ._common import MAP_BATCH, STEIN_BATCH, batched_energy, batched_linearize, run_chunk
+from ._gn import GNParams, gn_step_one
 
 
 @jdc.pytree_dataclass
 class SteinParams:
     step: float | jax.Array = 0.1
     kernel_length: float | jax.Array = 0.05
-    damping: float | jax.Array = 1e-3
+    damping: float | jax.Array = 1e-3  # μ (paper), and the floor of μ_j with step control
     preconditioned: jdc.Static[bool] = True
     precond: jdc.Static[str] = "structured"  # "structured" | "exact"
-    kernel_normalize: jdc.Static[str] = "mean"  # "mean" | "sum"
+    kernel_normalize: jdc.Static[str] = "mean"  # "mean" | "sum" (timestep kernel only)
     kernel: jdc.Static[str] = "timestep"  # "timestep" (paper) | "trajectory" (authors' code)
     kernel_rank: jdc.Static[int | None] = None  # keep only the largest ĝ_ij rows in S_j
     repulsion: jdc.Static[bool] = True  # False drops ∇k (tests: particles then collapse)
+    # Convergence controls (docs/formulation.md); the defaults here are the paper's update.
+    step_control: jdc.Static[bool] = False  # per-particle accept/reject + LM damping
+    damping_up: float | jax.Array = 4.0
+    damping_down: float | jax.Array = 1.0 / 3.0
+    damping_max: float | jax.Array = 1e4
+    repulsion_half_life: float | jax.Array = 0.0  # iterations; 0 = constant β = 1
+    polish: jdc.Static[bool] = False
+    polish_interaction: float | jax.Array = 1e-3
+    stop_window: int | jax.Array = 0  # 0 = run to the cap (the paper)
+    stop_tol: float | jax.Array = 1e-3
+    gn: GNParams = GNParams()
 
 
 @jdc.pytree_dataclass
 class SteinState:
     X: jax.Array  # (N, T, 7)
     V: jax.Array  # (N,)
+    mu: jax.Array  # (N,) damping per particle
+    it: jax.Array  # () iterations done
+    phase: jax.Array  # () 0 = Stein, 1 = polish (independent damped GN)
+    done: jax.Array  # () stopping rule met
+    best_V: jax.Array  # () lowest V seen
+    V_ref: jax.Array  # () lowest V seen at the last window check
+    gn_done: jax.Array  # (N,) polish: GN's own stopping rule met
+    interaction: jax.Array  # () max_{i≠j} k_ij at the last Stein step (1 before the first)
 
 
-def stein_init(problem: Problem, X0: jax.Array) -> SteinState:
-    return SteinState(X=X0, V=batched_energy(problem, X0))
+def stein_init(problem: Problem, X0: jax.Array, params: SteinParams) -> SteinState:
+    N = X0.shape[0]
+    V = batched_energy(problem, X0)
+    best = jnp.min(jnp.where(jnp.isfinite(V), V, jnp.inf))
+    return SteinState(
+        X=X0,
+        V=V,
+        mu=jnp.full((N,), params.damping, X0.dtype),
+        it=jnp.int32(0),
+        phase=jnp.int32(0),
+        done=jnp.bool_(False),
+        best_V=best,
+        V_ref=best,
+        gn_done=jnp.zeros((N,), bool),
+        interaction=jnp.asarray(1.0, X0.dtype),
+    )
 
 
 def _kernel_row(params: SteinParams, Xs: jax.Array, Xj: jax.Array):
@@ -95,24 +142,24 @@ def _kernel_row(params: SteinParams, Xs: jax.Array, Xj: jax.Array):
     return k, grad, rel.adjoint()  # (N,), (N, T, 6), (N, T, 6, 6)
 
 
-def _directions(params: SteinParams, X: jax.Array, g: jax.Array, j: jax.Array):
-    """φ_j (T, 6), transported kernel gradients ĝ_ij (N, T, 6) and k_ij (N,) for particle j."""
+def _directions(params: SteinParams, X: jax.Array, g: jax.Array, j: jax.Array, beta):
+    """φ_j (T, 6), transported kernel gradients β ĝ_ij (N, T, 6) and k_ij (N,) for particle j."""
     k, grad_k, Ad = _kernel_row(params, X, X[j])
     if not params.repulsion:
         grad_k = jnp.zeros_like(grad_k)
     N = X.shape[0]
-    g_hat = jnp.einsum("itab,itb->ita", Ad, grad_k)
+    g_hat = beta * jnp.einsum("itab,itb->ita", Ad, grad_k)
     drive = jnp.einsum("itab,itb->ita", Ad, -k[:, None, None] * g)
     phi = (jnp.sum(drive, axis=0) + jnp.sum(g_hat, axis=0)) / N
     return phi, g_hat, k
 
 
-def _structured_solve(params, band_all, U_self, phi, g_hat, k):
+def _structured_solve(params, band_all, U_self, phi, g_hat, k, mu):
     N = k.shape[0]
     k2 = k**2 / N
     kappa = jnp.sum(k2)
     band = jnp.einsum("i,itkab->tkab", k2, band_all)
-    band = _linalg.add_diagonal(band, params.damping * kappa)
+    band = _linalg.add_diagonal(band, mu * kappa)
     if params.kernel_rank is not None and params.kernel_rank < N:
         # Keep the M largest kernel-gradient rows: the others are ~0 once particles separate,
         # and each row costs O(6T·(S+M)) in the capacitance matrix.
@@ -123,17 +170,28 @@ def _structured_solve(params, band_all, U_self, phi, g_hat, k):
     return _linalg.solve_banded_lowrank(band, U, phi)
 
 
-def stein_update(
-    params: SteinParams, X: jax.Array, g: jax.Array, band_all: jax.Array, U_all: jax.Array
-) -> jax.Array:
-    """Update directions α (N, T, 6) from energy gradients and Gauss–Newton factors.
+def stein_directions(
+    params: SteinParams,
+    X: jax.Array,
+    g: jax.Array,
+    band_all: jax.Array,
+    U_all: jax.Array,
+    mu: jax.Array | None = None,
+    beta: jax.Array | float = 1.0,
+) -> tuple[jax.Array, jax.Array]:
+    """Update directions α (N, T, 6) and each particle's strongest interaction (N,).
 
     Args:
         X: (N, T, 7) particles; g: (N, T, 6) right-perturbation gradients of V;
         band_all: (N, T, 3, 6, 6) banded part of each H_i; U_all: (N, r, T, 6) low-rank rows
             of each H_i (``H_i = band_i + Σ_a u_a u_aᵀ``). Ignored when not preconditioned.
+        mu: (N,) damping per particle (default ``params.damping`` for all).
+        beta: repulsion weight.
+
+    Returns: α and ``max_{i≠j} k_ij`` for every j.
     """
     N, T = X.shape[:2]
+    mu = jnp.full((N,), params.damping, X.dtype) if mu is None else mu
     if params.preconditioned and params.precond == "exact":
         r = U_all.shape[1]
         H_all = jax.lax.map(
@@ -145,37 +203,123 @@ def stein_update(
         )  # (N, 6T, 6T)
 
     def per_particle(j):
-        phi, g_hat, k = _directions(params, X, g, j)
+        phi, g_hat, k = _directions(params, X, g, j, beta)
+        k_other = jnp.max(jnp.where(jnp.arange(N) == j, 0.0, k)) if N > 1 else jnp.zeros(())
         if not params.preconditioned:
-            return phi
+            return phi, k_other
         if params.precond == "exact":
             k2 = k**2 / N
             Gf = g_hat.reshape(N, -1)
             S = jnp.einsum("i,iab->ab", k2, H_all) + Gf.T @ Gf / N
-            S = S + params.damping * jnp.sum(k2) * jnp.eye(6 * T, dtype=X.dtype)
-            return jnp.linalg.solve(S, phi.reshape(-1)).reshape(T, 6)
-        return _structured_solve(params, band_all, U_all[j], phi, g_hat, k)
+            S = S + mu[j] * jnp.sum(k2) * jnp.eye(6 * T, dtype=X.dtype)
+            return jnp.linalg.solve(S, phi.reshape(-1)).reshape(T, 6), k_other
+        return _structured_solve(params, band_all, U_all[j], phi, g_hat, k, mu[j]), k_other
 
     return jax.lax.map(per_particle, jnp.arange(N), batch_size=STEIN_BATCH)
 
 
-def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
+def stein_update(
+    params: SteinParams, X: jax.Array, g: jax.Array, band_all: jax.Array, U_all: jax.Array
+) -> jax.Array:
+    """Update directions α (N, T, 6) with the paper's damping (see :func:`stein_directions`)."""
+    return stein_directions(params, X, g, band_all, U_all)[0]
+
+
+def _stein_phase(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
     X = state.X
     lin = batched_linearize(problem, X)
     g = jax.vmap(_energy.gradient)(lin)  # (N, T, 6)
     band_all = jax.vmap(_energy.gn_band)(lin)  # (N, T, 3, 6, 6)
     U_all = jax.vmap(_energy.lowrank_factor)(lin)  # (N, S, T, 6)
-    alpha = stein_update(params, X, g, band_all, U_all)
-    X_new = _lie.normalize(_lie.rplus(X, params.step * alpha))
-    return SteinState(X=X_new, V=batched_energy(problem, X_new))
-
-
-def stein_chunk(problem: Problem, state: SteinState, params: SteinParams, n_steps: jax.Array):
-    """Up to ``n_steps`` Stein iterations; returns (state, V history (MAX_CHUNK, N), steps)."""
-    return run_chunk(
-        lambda s: stein_step(problem, s, params),
-        state,
-        n_steps,
-        lambda s: s.V,
-        lambda s: ~jnp.all(jnp.isfinite(s.V)),
+    hl = jnp.asarray(params.repulsion_half_life, X.dtype)
+    beta = jnp.where(hl > 0, 0.5 ** (state.it.astype(X.dtype) / jnp.maximum(hl, 1e-9)), 1.0)
+    alpha, k_other = stein_directions(params, X, g, band_all, U_all, state.mu, beta)
+    X_try = _lie.normalize(_lie.rplus(X, params.step * alpha))
+    V_try = batched_energy(problem, X_try)
+    if params.step_control:
+        accept = jnp.isfinite(V_try) & (V_try <= state.V)
+        X_new = jnp.where(accept[:, None, None], X_try, X)
+        V_new = jnp.where(accept, V_try, state.V)
+        mu = jnp.where(accept, state.mu * params.damping_down, state.mu * params.damping_up)
+        mu = jnp.clip(mu, params.damping, params.damping_max)
+    else:
+        X_new, V_new, mu = X_try, V_try, state.mu
+    return SteinState(
+        X=X_new,
+        V=V_new,
+        mu=mu,
+        it=state.it,
+        phase=state.phase,
+        done=state.done,
+        best_V=state.best_V,
+        V_ref=state.V_ref,
+        gn_done=state.gn_done,
+        interaction=jnp.max(k_other),
     )
+
+
+def _polish_phase(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
+    X, V, mu, done, _ = jax.lax.map(
+        lambda a: gn_step_one(problem, params.gn, *a),
+        (state.X, state.V, state.mu, state.gn_done, jnp.zeros_like(state.V, jnp.int32)),
+        batch_size=MAP_BATCH,
+    )
+    return SteinState(
+        X=X,
+        V=V,
+        mu=mu,
+        it=state.it,
+        phase=state.phase,
+        done=state.done,
+        best_V=state.best_V,
+        V_ref=state.V_ref,
+        gn_done=done,
+        interaction=state.interaction,
+    )
+
+
+def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
+    """One iteration: a Stein step (or a polish step), then the phase/stopping bookkeeping."""
+    if params.polish:
+        s = jax.lax.cond(
+            state.phase == 1,
+            lambda st: _polish_phase(problem, st, params),
+            lambda st: _stein_phase(problem, st, params),
+            state,
+        )
+    else:
+        s = _stein_phase(problem, state, params)
+    it = s.it + 1
+    best = jnp.minimum(s.best_V, jnp.min(jnp.where(jnp.isfinite(s.V), s.V, jnp.inf)))
+    window = jnp.asarray(params.stop_window, jnp.int32)
+    check = (window > 0) & (it % jnp.maximum(window, 1) == 0)
+    rel = (s.V_ref - best) / jnp.maximum(jnp.abs(s.V_ref), 1e-30)
+    stagnated = check & (rel < params.stop_tol)
+    V_ref = jnp.where(check, best, s.V_ref)
+    if params.polish:
+        separated = (s.phase == 0) & (s.interaction < params.polish_interaction)
+        to_polish = (s.phase == 0) & (stagnated | separated)
+        finished = (s.phase == 1) & (stagnated | jnp.all(s.gn_done))
+        phase = jnp.where(to_polish, 1, s.phase)
+        # Polish starts from the Stein phase's damping, a fresh GN stopping state.
+        gn_done = jnp.where(to_polish, False, s.gn_done)
+        V_ref = jnp.where(to_polish, best, V_ref)
+    else:
+        finished, phase, gn_done = stagnated, s.phase, s.gn_done
+    return SteinState(
+        X=s.X,
+        V=s.V,
+        mu=s.mu,
+        it=it,
+        phase=phase.astype(jnp.int32),
+        done=s.done | finished,
+        best_V=best,
+        V_ref=V_ref,
+        gn_done=gn_done,
+        interaction=s.interaction,
+    )
+
+
+def stein_chunk(problem: Problem, state: SteinState, params: SteinParams, n_steps: jax.Array, best):
+    """Up to ``n_steps`` Stein iterations (see :func:`_common.run_chunk` for the outputs)."""
+    return run_chunk(lambda s: stein_step(problem, s, params), state, n_steps, best)
