@@ -330,14 +330,18 @@ class Progress:
         V = float(np.min(snap.V))
         self._print(f"{snap.iteration}/{snap.total} it, V={V:.4g}")
 
-    def finish(self, seconds: float, V: float, status: str) -> None:
+    def finish(self, seconds: float, V: float, status: str, compile_s: float = 0.0) -> None:
+        """A run ended; ``compile_s`` (its JIT compilation, first run of a method only) is left
+        out of the method's measured cost, so the ETA of the later runs does not count it."""
         assert self.current is not None
-        self.measured.setdefault(self.current[1], []).append(seconds)
+        self.measured.setdefault(self.current[1], []).append(max(seconds - compile_s, 0.0))
         self.done += 1
         key = self.current
         self.current = None
+        how = f" ({compile_s:.1f} s of it compiling)" if compile_s > 0 else ""
         self._print(
-            f"done {key[0]} {key[1]} s{key[2]} in {seconds:.1f} s, V={V:.4g} ({status})", force=True
+            f"done {key[0]} {key[1]} s{key[2]} in {seconds:.1f} s{how}, V={V:.4g} ({status})",
+            force=True,
         )
 
     def skip(self, key: tuple[str, str, int]) -> None:
@@ -630,7 +634,12 @@ def _run_in_process(todo, configs, *, profile, out, steps, data_dir, stream) -> 
                 on_progress=lambda snap: progress.update(snap) and None,
             )
             write_run(out, run)
-            progress.finish(run.record["time_s"], run.record["V"], run.record["status"])
+            progress.finish(
+                run.record["time_s"],
+                run.record["V"],
+                run.record["status"],
+                compile_s=float(run.record.get("compile_s") or 0.0),
+            )
 
 
 def cloud_arrays(scene, max_points: int = 6000) -> dict[str, Any]:

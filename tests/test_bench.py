@@ -102,6 +102,18 @@ def test_resume_skips_finished_runs(smoke_out, capsys):
     assert "already in" in capsys.readouterr().err
 
 
+def test_progress_eta_leaves_compilation_out():
+    import io
+
+    todo = [("pot", "gn", 0), ("pot", "gn", 1), ("pot", "gn", 2)]
+    out = io.StringIO()
+    p = bench.Progress(todo, {"gn": 100.0}, out)
+    p.start(todo[0])
+    p.finish(30.0, 1.0, "converged", compile_s=28.0)  # 28 s of the first run was the JIT
+    assert p.eta() == pytest.approx(2 * 2.0)  # two runs left at the 2 s measured without it
+    assert "28.0 s of it compiling" in out.getvalue()
+
+
 def test_list_options_take_commas_and_spaces():
     args = bench.build_parser().parse_args(
         ["--methods", "gn,batch-gn", "tsvec", "--scenes", "builtin:torus", "pot,bench:bunny"]
