@@ -215,6 +215,7 @@ def solve_ik(
     *,
     q_start: np.ndarray | None = None,
     object_pose: np.ndarray | None = None,
+    stop_after_failures: int | None = None,
     **overrides,
 ) -> IkResult:
     """Sequential IK for the pen tip along ``poses_base``.
@@ -230,6 +231,9 @@ def solve_ik(
             turned toward the first target; the better converged one is kept).
         object_pose: (7,) wxyz_xyz T_base_object for the collision check (needs a model built
             with an object; skipped when None or when the model has no object).
+        stop_after_failures: stop tracking once more than this many waypoints are not ok
+            (a placement search drops a candidate that cannot win); the waypoints left hold
+            the last joints with infinite errors, and no collision check runs.
 
     Returns:
         :class:`IkResult`.
@@ -310,11 +314,19 @@ def solve_ik(
     # Along the path the posture task holds the redundancy near the first solution (smooth,
     # same elbow branch) unless told to pull toward q_home.
     posture.set_target(q[0] if config.posture_target == "first" else model.q_home)
+    n_bad = int(e_pos[0] > config.reach_tol_mm or e_ori[0] > config.reach_tol_deg)
+    stopped = False
     for k in range(1, T):
+        if stop_after_failures is not None and n_bad > stop_after_failures:
+            q[k:], e_pos[k:], e_ori[k:] = q[k - 1], np.inf, np.inf
+            stopped = True
+            break
         frame_task.set_target(mink.SE3(targets[k]))
         dt = float(t[k] - t[k - 1])
         iters[k], e_pos[k], e_ori[k] = converge(k, config.max_iters_per_waypoint, dt, limits_track)
         q[k] = cfg.q
+        if e_pos[k] > config.reach_tol_mm or e_ori[k] > config.reach_tol_deg:
+            n_bad += 1
     solve_time = time.perf_counter() - t0
 
     margins = np.min(np.minimum(q - model.q_lower, model.q_upper - q), axis=1)
@@ -328,7 +340,7 @@ def solve_ik(
     else:
         max_ratio = 0.0
     collisions: list[tuple[int, str, str, float]] = []
-    if config.check_collisions:
+    if config.check_collisions and not stopped:
         collisions = find_collisions(model, q, object_pose, config.collision_depth_m)
     ok = (e_pos <= config.reach_tol_mm) & (e_ori <= config.reach_tol_deg) & (margins >= -1e-9)
     return IkResult(

@@ -164,6 +164,25 @@ def _add_object(spec: mujoco.MjSpec, mesh_m: trimesh.Trimesh) -> None:
     )
 
 
+def _add_object_visual(spec: mujoco.MjSpec, mesh_m: trimesh.Trimesh) -> None:
+    """The exact object mesh as a visual geom of the object body; its hull geom is hidden."""
+    spec.add_mesh(
+        name="object_visual",
+        uservert=np.asarray(mesh_m.vertices, np.float32).ravel().tolist(),
+        userface=np.asarray(mesh_m.faces, np.int32).ravel().tolist(),
+    )
+    spec.geom(OBJECT_GEOM).group = 3  # not drawn (MuJoCo draws groups 0-2 by default)
+    spec.body(OBJECT_BODY).add_geom(
+        name="object_visual",
+        type=mujoco.mjtGeom.mjGEOM_MESH,
+        meshname="object_visual",
+        rgba=[0.86, 0.86, 0.9, 1.0],
+        group=1,
+        contype=0,
+        conaffinity=0,
+    )
+
+
 def _add_table(spec: mujoco.MjSpec, table_z: float) -> None:
     spec.worldbody.add_geom(
         name=TABLE_GEOM,
@@ -183,6 +202,7 @@ def load_panda(
     object_mesh: trimesh.Trimesh | None = None,
     object_scale: float = 1.0,
     table_z: float | None = 0.0,
+    for_rendering: bool = False,
 ) -> PandaModel:
     """Load the menagerie Panda (no gripper) with a pen of ``pen_length`` m on the flange.
 
@@ -193,6 +213,9 @@ def load_panda(
         object_scale: mesh units → metres (e.g. 1e-3 for a mesh in mm).
         table_z: height (m, base frame) of the table plane the robot is mounted on; robot geoms
             below it count as collisions (``link0`` stands on it). None: no table.
+        for_rendering: for offscreen pictures (:mod:`app.robot._video`): the object is drawn
+            with its exact mesh (a visual geom; its collision hull is hidden), the table is
+            opaque and a light is added. Collisions are the same.
     """
     if not (0.02 < float(pen_length) <= 0.5):
         raise TsvecInputError(f"pen_length: must be in (0.02, 0.5] m, got {pen_length}")
@@ -217,10 +240,34 @@ def load_panda(
             process=False,
         )
         _add_object(spec, mesh_m)
+        if for_rendering:
+            _add_object_visual(spec, mesh_m)
         hull_vol = mesh_m.convex_hull.volume
         convex = bool(mesh_m.is_watertight and abs(mesh_m.volume) >= 0.995 * hull_vol)
     if table_z is not None:
         _add_table(spec, float(table_z))
+        if for_rendering:
+            spec.add_texture(
+                name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, rgb1=[0.82, 0.8, 0.76],
+                rgb2=[0.74, 0.72, 0.68], width=300, height=300,
+            )  # fmt: skip
+            spec.add_material(name="grid", textures=["", "grid"], texrepeat=[8, 8])
+            g = spec.geom(TABLE_GEOM)
+            g.material, g.rgba = "grid", [1.0, 1.0, 1.0, 1.0]
+    if for_rendering:
+        spec.add_texture(
+            name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+            builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.93, 0.95, 0.98],
+            rgb2=[0.55, 0.62, 0.72], width=256, height=256,
+        )  # fmt: skip
+        spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+        spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
+        spec.visual.quality.offsamples = 0  # no multisampling: software GL draws 2x faster
+        for pos, d in (([0.5, -0.5, 2.5], [-0.2, 0.2, -1.0]), ([-1.0, 1.0, 2.0], [0.5, -0.5, -1])):
+            spec.worldbody.add_light(
+                pos=pos, dir=d, type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False
+            )
     model = spec.compile()
     data = mujoco.MjData(model)
     jids = [model.joint(n).id for n in JOINT_NAMES]

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import itertools
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from tsvec_core._errors import TsvecInputError
 
 from ._ik import IkConfig, IkResult, solve_ik
-from ._model import PandaModel
+from ._model import PandaModel, _quat_to_mat
 from ._placement import Placement, poses_to_tool_targets
+from ._reachmap import object_distance, proxy_scores, reach_map
 
 NEAR_LIMIT_RAD = 0.05
 
@@ -115,27 +115,87 @@ def check_reachability(
     )
 
 
+def placement_measure(rep: ReachReport) -> tuple[int, float]:
+    """The real-IK measure a placement is judged by (lower is better): ``(unreachable,
+    error)``, where *unreachable* counts the waypoints not ok (errors, joint limits) or in
+    collision, and *error* is the mean position error (mm) plus the mean orientation error
+    (deg), i.e. each in units of its acceptance tolerance (1 mm, 1°)."""
+    bad = np.union1d(rep.failing_waypoints, rep.collision_waypoints)
+    res = rep.result
+    return int(len(bad)), float(res.position_error_mm.mean() + res.orientation_error_deg.mean())
+
+
+def is_better(a: ReachReport, b: ReachReport, tol: float = 1e-3) -> bool:
+    """Whether ``a`` beats ``b`` by :func:`placement_measure`: fewer unreachable waypoints, or
+    as many and a mean error lower by more than ``tol``. Reports on different waypoint sets
+    (strides) are not comparable."""
+    if not np.array_equal(a.checked, b.checked):
+        raise ValueError("is_better: the reports checked different waypoints")
+    (na, ea), (nb, eb) = placement_measure(a), placement_measure(b)
+    return na < nb or (na == nb and ea < eb - tol)
+
+
 @dataclass
 class PlacementSuggestion:
     """Result of :func:`suggest_placement`.
 
     Attributes:
-        placement: the suggested placement (the best one tried if none is fully reachable).
-        report: its full (every waypoint) :class:`ReachReport`.
-        found: whether ``report.reachable``.
-        offset_m: (3,) translation from the start placement (base frame, m).
-        yaw_deg: yaw about the vertical axis through the path centre, from the start placement.
-        tried: number of candidate placements evaluated.
+        placement: the best placement found; ``start`` itself when nothing beat it.
+        report: its full (every waypoint) :class:`ReachReport`, real IK.
+        start_report: the start placement's full report (what ``report`` is compared with).
+        improved: ``report`` is better than ``start_report`` (:func:`is_better`), i.e. the
+            suggestion is worth applying; never True for a worse placement.
+        found: ``report.reachable``.
+        offset_m: (3,) move of the path centre from the start placement (base frame, m).
+        yaw_deg: yaw about the vertical through the path centre, from the start placement.
+        tried: candidates scored with the reachability map.
+        verified: candidates run through the real IK (besides the start).
         seconds: wall time of the search.
+        checks: per verified candidate: ``yaw_deg``, ``rho_m``, ``height_m`` (path centre),
+            ``proxy`` (map score), ``unreachable`` (real IK; a lower bound when ``stopped``).
+        stage_s: wall time (s) per stage: ``start`` (real IK at start), ``map`` (reachability
+            map and object distance grid; ~0 once cached), ``proxy``, ``verify``.
     """
 
     placement: Placement
     report: ReachReport
+    start_report: ReachReport
+    improved: bool
     found: bool
     offset_m: np.ndarray
     yaw_deg: float
     tried: int
+    verified: int
     seconds: float
+    checks: list[dict] = field(default_factory=list)
+    stage_s: dict = field(default_factory=dict)
+
+    def summary(self) -> str:
+        """One line: before → after and what it cost."""
+        (n0, e0), (n1, e1) = placement_measure(self.start_report), placement_measure(self.report)
+        T = len(self.report.checked)
+        what = (
+            f"moved ({', '.join(f'{v:+.3f}' for v in self.offset_m)}) m, yaw "
+            f"{self.yaw_deg:+.0f} deg"
+            if self.improved
+            else "no better placement found: kept the current one"
+        )
+        return (
+            f"{what}; unreachable waypoints {n0} -> {n1} of {T}, mean error {e0:.2f} -> "
+            f"{e1:.2f} (mm + deg); {self.tried} placements scored, {self.verified} checked "
+            f"with the IK, {self.seconds:.1f} s"
+        )
+
+
+# The search grid (see suggest_placement): path-centre distance from the base axis and height
+# above the table (m), yaw steps (deg).
+_RHO = np.arange(0.20, 0.851, 0.05)
+_H_STEP = 0.05
+_H_MAX = 1.05
+_YAWS = np.arange(-180.0, 180.0, 15.0)
+_RHO_BANDS = (0.35, 0.5)  # strata of the IK checks: distance bands (m) ...
+_BOTTOM_BANDS = (0.2, 0.45)  # ... and bands of the object's bottom above the table (m)
+BASE_CLEARANCE = 0.15  # m: the object keeps this far from the base axis (link0 is 0.11 m wide)
 
 
 def suggest_placement(
@@ -144,51 +204,199 @@ def suggest_placement(
     start: Placement,
     config: IkConfig | None = None,
     *,
-    dx: tuple[float, ...] = (0.0, -0.05, 0.05, -0.1, 0.1, 0.15, -0.15, 0.2),
-    dy: tuple[float, ...] = (0.0, -0.1, 0.1, -0.2, 0.2),
-    dz: tuple[float, ...] = (0.0, 0.05, -0.05, 0.1, -0.1, 0.2, -0.2, 0.3, -0.3, -0.4),
-    yaw_deg: tuple[float, ...] = (0.0, -30.0, 30.0, -60.0, 60.0, 90.0, -90.0, 180.0),
-    subsample: int = 20,
-    max_candidates: int = 300,
-    time_budget_s: float = 60.0,
+    time_budget_s: float = 5.0,
+    max_verified: int = 40,
+    map_waypoints: int = 48,
+    start_report: ReachReport | None = None,
 ) -> PlacementSuggestion:
-    """Search translations ``dx, dy, dz`` (m, base frame) and yaws (deg, about the vertical
-    through the path centre) of ``start`` for a placement that makes every waypoint reachable.
+    """Search an upright move (translation, yaw about the vertical) of ``start`` that makes
+    more waypoints reachable; never returns a placement worse than ``start`` by the real IK.
 
-    Candidates are tried smallest move first (cost ‖Δ‖/0.1 m + |yaw|/45°), each on about
-    ``subsample`` evenly spaced waypoints; a candidate that passes is checked on all waypoints
-    and returned when that passes too. Otherwise the best candidate found (fewest failing
-    sub-sampled waypoints, then largest joint-limit margin) is returned with ``found=False``.
+    1. The real IK at ``start`` (every waypoint; or ``start_report`` when the caller has it).
+    2. A grid of candidates (yaw of the object about the vertical through the path centre in
+       15° steps, the path centre's distance 0.2–0.85 m from the base axis and its height, the
+       object's bottom on or above the table and 0.15 m off the base axis) scored with the
+       reachability map (:mod:`app.robot._reachmap`) on ``map_waypoints`` evenly spaced
+       waypoints. Joint 1 makes the map the same at every azimuth, so the grid is searched at
+       the start's azimuth only.
+    3. The best 200 are rescored with the collision proxy (arm points against the object, joint
+       1's limits) on more waypoints, refined on a finer grid (±7.5°, ±2.5 cm) around the best.
+    4. The best few distinct candidates, in score order, get the real IK on every waypoint
+       until one is fully reachable, ``max_verified`` were checked or ``time_budget_s`` would
+       be exceeded. The best by :func:`placement_measure` wins if it beats ``start``.
     """
     t0 = time.perf_counter()
-    poses = np.asarray(poses, float)
-    stride = max(1, len(poses) // max(1, subsample))
-    pivot = start.to_base(0.5 * (poses[:, :3].min(0) + poses[:, :3].max(0)))
-    cands = sorted(
-        itertools.product(dx, dy, dz, yaw_deg),
-        key=lambda c: np.linalg.norm(c[:3]) / 0.1 + abs(c[3]) / 45.0,
-    )[:max_candidates]
     cfg = config or IkConfig()
-    best = None
-    tried = 0
-    for cx, cy, cz, cyaw in cands:
-        if time.perf_counter() - t0 > time_budget_s:
+    poses = np.asarray(poses, float)
+    T = len(poses)
+    if start_report is None or len(start_report.checked) != T:
+        start_report = check_reachability(model, start, poses, cfg)
+    best_rep, best = start_report, (start, np.zeros(3), 0.0)
+    tried = verified = 0
+    checks: list[dict] = []
+    stage_s: dict[str, float] = {"start": time.perf_counter() - t0}
+    t_stage = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal t_stage
+        now = time.perf_counter()
+        stage_s[name] = stage_s.get(name, 0.0) + now - t_stage
+        t_stage = now
+
+    def done(rep: ReachReport, choice) -> PlacementSuggestion:
+        improved = rep is not start_report
+        pl, off, yaw = choice
+        lap("verify" if "proxy" in stage_s else "proxy")
+        return PlacementSuggestion(
+            pl, rep, start_report, improved, rep.reachable, off, yaw, tried, verified,
+            time.perf_counter() - t0, checks, stage_s,
+        )  # fmt: skip
+
+    if start_report.reachable or T == 0:
+        return done(start_report, best)
+
+    rm = reach_map(model)
+    dist = object_distance(model)
+    lap("map")
+    L = model.pen_length
+    lo, hi = poses[:, :3].min(0), poses[:, :3].max(0)
+    c0 = start.to_base((0.5 * (lo + hi))[None])[0]
+    alpha0 = float(np.arctan2(c0[1], c0[0]))
+    n_base = (start.rotation @ _quat_to_mat(poses[:, 3:])[:, :, 2].T).T  # outward normals
+    q_rel = start.to_base(poses[:, :3]) - c0  # waypoints relative to the path centre
+    f_rel = q_rel + L * n_base  # flange = tip + L·normal (the pen axis is −normal)
+    if model.has_object:
+        hull = model.object_mesh.convex_hull.vertices
+        v_rel = hull @ start.rotation.T + start.translation - c0
+    else:
+        v_rel = np.vstack([q_rel, q_rel])  # no object: keep the path above the table
+    h_min = -float(v_rel[:, 2].min())  # path-centre height putting the bottom on the table
+
+    def cands(yaw_deg, rho, h, alpha):
+        """Candidate arrays: (C,) parameters → yaw about the pivot (rad), centre (C, 3)."""
+        g = np.deg2rad(yaw_deg) + alpha - alpha0
+        c = np.stack([rho * np.cos(alpha), rho * np.sin(alpha), h], -1)
+        return g, c
+
+    def rotz(g, v):  # (C,), (W, 3) → (C, W, 3)
+        cg, sg = np.cos(g)[:, None], np.sin(g)[:, None]
+        return np.stack([cg * v[:, 0] - sg * v[:, 1], sg * v[:, 0] + cg * v[:, 1],
+                         np.broadcast_to(v[:, 2], (len(g), len(v)))], -1)  # fmt: skip
+
+    def feasible(g, c):
+        vb = rotz(g, v_rel[:: max(1, len(v_rel) // 64)]) + c[:, None]
+        return (vb[:, :, 2].min(1) >= -1e-9) & (
+            np.hypot(vb[:, :, 0], vb[:, :, 1]).min(1) >= BASE_CLEARANCE
+        )
+
+    def score(g, c, idx, collisions):
+        f = rotz(g, f_rel[idx]) + c[:, None]
+        a = -rotz(g, n_base[idx])
+        if not collisions:
+            return proxy_scores(rm, f, a).key(False)
+        pls = [_candidate(start, c0, gi, ci) for gi, ci in zip(g, c, strict=True)]
+        Tbo = np.stack([p.T_base_object for p in pls])
+        return proxy_scores(rm, f, a, Tbo, dist).key(True)
+
+    # 2. coarse grid, reachability only, at the canonical azimuth 0 (the map's symmetry)
+    idx_a = np.unique(np.linspace(0, T - 1, min(T, map_waypoints)).round().astype(int))
+    hs = np.arange(h_min, max(h_min, _H_MAX) + 1e-9, _H_STEP)
+    Y, Rr, H = (a.ravel() for a in np.meshgrid(_YAWS, _RHO, hs, indexing="ij"))
+    g, c = cands(Y, Rr, H, 0.0)
+    keep = feasible(g, c)
+    Y, Rr, H = Y[keep], Rr[keep], H[keep]
+    tried += len(Y)
+    if len(Y) == 0:
+        return done(start_report, best)
+    # 3. the best 600 by reachability get the collision proxy at the start's azimuth (and in
+    # front of the robot when the start is far to the side: joint 1's limits)
+    sa = score(*cands(Y, Rr, H, 0.0), idx_a, False)
+    top = np.argsort(-sa, kind="stable")[:600]
+    alphas = [alpha0] + ([0.0] if abs(alpha0) > np.deg2rad(30) else [])
+    pool = []  # (score, yaw, rho, h, alpha)
+    for al in alphas:
+        sb = score(*cands(Y[top], Rr[top], H[top], al), idx_a, True)
+        pool += [(s, y, r, h, al) for s, y, r, h in zip(sb, Y[top], Rr[top], H[top], strict=True)]
+    # The map cannot see the sequential IK's drift into joint limits, so the IK checks are
+    # spread out: the best candidate of each stratum (45° of yaw × distance band × height of
+    # the object's bottom band), strata ordered by that candidate's score.
+    strata: dict[tuple, tuple] = {}
+    for e in pool:
+        bottom = e[3] - h_min
+        key = (int(((e[1] + 180) % 360) // 45), int(np.digitize(e[2], _RHO_BANDS)),
+               int(np.digitize(bottom, _BOTTOM_BANDS)), e[4])  # fmt: skip
+        if key not in strata or e[0] > strata[key][0]:
+            strata[key] = e
+    short = sorted(strata.values(), key=lambda e: -e[0])[:max_verified]
+    lap("proxy")
+    # 4. real IK, every waypoint, in that order; then a local search around the best
+    per_check = 0.0
+
+    def verify(y: float, r: float, h: float, al: float, sc: float, limit: int) -> bool:
+        """Real IK at one candidate, stopped after ``limit`` failing waypoints; False when the
+        time budget does not allow it."""
+        nonlocal best_rep, best, per_check, verified
+        if time.perf_counter() - t0 + per_check > time_budget_s:
+            return False
+        g1, c1 = cands(np.array([y]), np.array([r]), np.array([h]), al)
+        if not feasible(g1, c1)[0]:
+            return True
+        pl = _candidate(start, c0, g1[0], c1[0])
+        t1 = time.perf_counter()
+        rep = check_reachability(model, pl, poses, cfg, stop_after_failures=limit)
+        per_check = max(per_check, time.perf_counter() - t1)
+        verified += 1
+        checks.append(
+            dict(yaw_deg=float(y), rho_m=float(r), height_m=float(h), proxy=float(sc),
+                 unreachable=placement_measure(rep)[0],
+                 stopped=bool(np.isinf(rep.worst_position_error_mm)))
+        )  # fmt: skip
+        if is_better(rep, best_rep):
+            best_rep, best = rep, (pl, c1[0] - c0, float(np.rad2deg(g1[0])))
+            best_params[:] = [y, r, h, al]
+        return True
+
+    best_params: list[float] = []
+    # A candidate with more failing waypoints than the best so far cannot win, so its IK stops
+    # there; but stopping still costs those waypoints (up to 30 IK steps each). So while
+    # nothing beats the start, candidates are first stopped at a quarter of its count, the
+    # stopped ones then run again at half, then at the full count.
+    n0 = placement_measure(start_report)[0]
+    pending = short
+    for frac in (0.25, 0.5, 1.0):
+        again = []
+        for sc, y, r, h, al in pending:
+            n_best = placement_measure(best_rep)[0]
+            limit = n_best if best_params else min(n_best, max(1, int(frac * n0)))
+            if best_rep.reachable or not verify(y, r, h, al, sc, limit):
+                break
+            if checks[-1]["stopped"] and limit < n_best:
+                again.append((sc, y, r, h, al))
+        if best_params or best_rep.reachable:
             break
-        tried += 1
-        pl = start.moved((cx, cy, cz), cyaw, pivot=pivot)
-        rep = check_reachability(model, pl, poses, replace(cfg, n_seeds=3), stride=stride)
-        score = (len(rep.failing_waypoints) + len(rep.collision_waypoints), -rep.joint_limit_margin)
-        if best is None or score < best[0]:
-            best = (score, pl, (cx, cy, cz, cyaw))
-        if rep.reachable:
-            full = check_reachability(model, pl, poses, cfg)
-            if full.reachable:
-                return PlacementSuggestion(
-                    pl, full, True, np.array([cx, cy, cz]), cyaw, tried, time.perf_counter() - t0
-                )
-    assert best is not None
-    _, pl, (cx, cy, cz, cyaw) = best
-    full = check_reachability(model, pl, poses, cfg)
-    return PlacementSuggestion(
-        pl, full, full.reachable, np.array([cx, cy, cz]), cyaw, tried, time.perf_counter() - t0
-    )
+        pending = again
+    # Local search (steps of 15°, 5 cm, then half) around the best while time is left.
+    seen = {tuple(np.round(c[k], 4) for k in ("yaw_deg", "rho_m", "height_m")) for c in checks}
+    for step in (1.0, 0.5):
+        improved = bool(best_params)
+        while improved and not best_rep.reachable:
+            improved = False
+            y0, r0, h0, al = best_params
+            for dy, dr, dh in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)):
+                cand = (y0 + 15 * step * dy, r0 + 0.05 * step * dr, h0 + 0.05 * step * dh)
+                if tuple(np.round(cand, 4)) in seen:
+                    continue
+                seen.add(tuple(np.round(cand, 4)))
+                before = best_params[:3]
+                if not verify(*cand, al, float("nan"), placement_measure(best_rep)[0]):
+                    return done(best_rep, best)
+                if best_params[:3] != before:
+                    improved = True
+                    break
+    return done(best_rep, best)
+
+
+def _candidate(start: Placement, pivot: np.ndarray, yaw_rad: float, centre: np.ndarray):
+    """``start`` yawed by ``yaw_rad`` about the vertical through ``pivot``, then moved so that
+    ``pivot`` lands on ``centre``."""
+    return start.moved(np.asarray(centre) - pivot, float(np.rad2deg(yaw_rad)), pivot=pivot)
