@@ -6,6 +6,13 @@ random bytes, truncated OBJ/PLY(ascii + binary)/STL/OFF/GLB, wrong and missing e
 over-the-cap sizes, NaN/inf vertices, only-degenerate faces, out-of-range indices, mutated PLY
 headers (bad format, negative/huge counts, unknown types, list vertices), and file names with
 path separators, ``..`` and NUL.
+
+Issue 14 added: >= 300 bad GUI values sent over the websocket to every number field,
+dropdown, button and checkbox (1e300, NaN, ±inf, huge ints, negatives, strings, None, lists,
+options that do not exist); small files shaped like the issue's expensive uploads (headers
+declaring 40 M edges, 11 M vertices, a 1e9-element GLB accessor, OBJ without faces, random
+OFF); eight unfinished uploads; large and tiny clouds; uploads parsed in a child process;
+server paths in messages; ``tsvec plan --out`` / ``--weights`` checked before planning.
 """
 
 from __future__ import annotations
