@@ -68,7 +68,12 @@ def test_system_step_is_idempotent():
 def test_ci_runs_the_script_the_linters_and_the_readme_test_command():
     text = CI.read_text()
     assert "scripts/install.sh --ci --with-browser" in text
-    assert re.search(r"^OPENBLAS_NUM_THREADS=1 python -m pytest -q$", text, re.M)
+    # The README's test command (pytest_phase), once on the whole suite with the benchmark data
+    # hidden as on a fresh clone without ../shared, then on the tests that read the data.
+    assert re.search(r'^ +OPENBLAS_NUM_THREADS=1 python -m pytest -q "\$@"$', text, re.M)
+    hidden = r'^TSVEC_DATA_DIR="\$no_data" TSVEC_MESH_DIR="\$no_data" pytest_phase$'
+    assert re.search(hidden, text, re.M)
+    assert re.search(r"^ +TSVEC_REQUIRE_DATA=1 pytest_phase -m data$", text, re.M)
     assert "hadolint" in text and "Dockerfile" in text and "ruff check ." in text
     assert "rc -eq 5" in text  # "no tests collected" fails the run
 
