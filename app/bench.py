@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from app import defaults
-from app.scenes import benchmark_data_dir, scene_label
+from app.scenes import data_dir_help, scene_label
 
 BENCH_SCENES = ("mustardbottle", "pig", "spot", "bunny", "hand", "torus")
 #: Table I order: single-trajectory group, then the particle group.
@@ -919,7 +919,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--data-dir",
         help="benchmark scenes folder, or one with benchmark_scenes/ and meshes/ "
-        f"[env TSVEC_DATA_DIR] (default: {benchmark_data_dir() or 'none found'})",
+        f"(default: {data_dir_help()})",
     )
     p.add_argument("--out", help="output folder (default: bench_out/<profile>)")
     p.add_argument("--resume", action="store_true", help="keep finished runs found in --out")

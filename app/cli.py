@@ -85,7 +85,7 @@ def plan_parser() -> argparse.ArgumentParser:
     from tsvec_core import METHODS, PlanConfig, Weights
 
     from . import defaults
-    from .scenes import benchmark_data_dir
+    from .scenes import data_dir_help
 
     base = PlanConfig()
     w = Weights()
@@ -110,8 +110,8 @@ def plan_parser() -> argparse.ArgumentParser:
     p.add_argument("--roi", help="colored PLY with the same points whose green channel is the ROI")
     p.add_argument(
         "--data-dir",
-        help="benchmark scenes folder, or one with benchmark_scenes/ and meshes/ [env "
-        f"TSVEC_DATA_DIR] (default: {benchmark_data_dir() or 'none found'})",
+        help="benchmark scenes folder, or one with benchmark_scenes/ and meshes/ "
+        f"(default: {data_dir_help()})",
     )
     p.add_argument(
         "--units",

@@ -13,9 +13,9 @@ A scene ``spec`` is one of:
 The benchmark data folder is ``--data-dir`` (a folder of scenes, or one with
 ``benchmark_scenes/`` and ``meshes/`` as ``tsvec data fetch`` writes it), else
 ``$TSVEC_DATA_DIR``; a folder given either way is the only one used (pointing ``TSVEC_DATA_DIR``
-at an empty folder hides the data). Without one, the first existing of
+at an empty folder hides the data). Without one, a scene is taken from the first of
 ``~/.local/share/tsvec/benchmark_scenes`` (the studio's data folder, where ``tsvec data fetch``
-writes by default) and ``../shared/benchmark_scenes`` beside a source checkout is used. The SDF
+writes by default) and ``../shared/benchmark_scenes`` beside a source checkout that has it. The SDF
 meshes of the benchmark scenes come from ``<data-dir>/meshes``, else ``$TSVEC_MESH_DIR``, else
 the ``meshes`` folder beside the scenes folder. The core library knows none of these places;
 the app passes the folders explicitly.
@@ -75,6 +75,15 @@ def _checkout_root() -> Path | None:
     return None
 
 
+def _default_candidates() -> list[tuple[Path, str]]:
+    """The default benchmark-scene folders, in priority order."""
+    out = [(defaults.studio_data_dir() / "benchmark_scenes", "tsvec data fetch's default")]
+    root = _checkout_root()
+    if root is not None:
+        out.append(((root.parent / "shared" / "benchmark_scenes").resolve(), "beside the checkout"))
+    return out
+
+
 def _data_dir_candidates(data_dir: str | os.PathLike | None) -> list[tuple[Path, str]]:
     """Benchmark-scene folders in priority order, each with where it comes from.
 
@@ -90,10 +99,7 @@ def _data_dir_candidates(data_dir: str | os.PathLike | None) -> list[tuple[Path,
     env = os.environ.get("TSVEC_DATA_DIR")
     if env:
         return [(Path(env).expanduser(), "$TSVEC_DATA_DIR")]
-    out = [(defaults.studio_data_dir() / "benchmark_scenes", "tsvec data fetch's default")]
-    root = _checkout_root()
-    if root is not None:
-        out.append(((root.parent / "shared" / "benchmark_scenes").resolve(), "beside the checkout"))
+    out = _default_candidates()
     found = [c for c in out if c[0].is_dir()]
     return found[:1] + [c for c in out if c not in found[:1]]
 
@@ -107,6 +113,18 @@ def benchmark_data_dir(data_dir: str | os.PathLike | None = None) -> Path | None
     """
     cands = _data_dir_candidates(data_dir)
     return cands[0][0] if cands else None
+
+
+def data_dir_help() -> str:
+    """The default of ``--data-dir`` in words, with the folder it resolves to here (``--help``)."""
+    cands = _data_dir_candidates(None)
+    now = cands[0][0] if cands and cands[0][0].is_dir() else None
+    rule = (
+        "$TSVEC_DATA_DIR, else the first of "
+        + " and ".join(str(c) for c, _ in _default_candidates())
+        + " that has the scene"
+    )
+    return f"{rule}; here: {now if now is not None else 'none found'}"
 
 
 def mesh_data_dir(data_dir: str | os.PathLike | None = None) -> Path | None:
@@ -177,8 +195,18 @@ def _bench_place(name: str, data_dir) -> tuple[Path | None, list[str]]:
     if not cands:
         return None, ["benchmark scenes: no folder (give --data-dir or set TSVEC_DATA_DIR)"]
     looked = [f"{d / rel} ({why})" for d, why in cands]
-    d = cands[0][0]
-    return (d / rel if (d / rel).is_file() else None), looked
+    # One given folder, or the defaults in order: a partial `tsvec data fetch` does not hide a
+    # scene that ../shared has.
+    found = next((d / rel for d, _ in cands if (d / rel).is_file()), None)
+    return found, looked
+
+
+def _mesh_dir_for(ply: Path, data_dir) -> Path | None:
+    """SDF-mesh folder of a benchmark scene found at ``ply`` (see :func:`mesh_data_dir`)."""
+    if data_dir is not None or os.environ.get("TSVEC_MESH_DIR"):
+        return mesh_data_dir(data_dir)
+    sibling = ply.parents[2] / "meshes"  # <root>/benchmark_scenes/<scene>/<file> -> <root>/meshes
+    return sibling if sibling.is_dir() else None
 
 
 def scene_label(spec: str | os.PathLike) -> str:
@@ -214,7 +242,7 @@ def find_scene(spec: str, *, data_dir: str | os.PathLike | None = None) -> Scene
         return SceneChoice("builtin", name, STATIC_MESHES / builtins[name]["file"], note)
 
     def bench_choice(ply: Path, note: str) -> SceneChoice:
-        return SceneChoice("bench", name, ply, note, mesh_dir=mesh_data_dir(data_dir))
+        return SceneChoice("bench", name, ply, note, mesh_dir=_mesh_dir_for(ply, data_dir))
 
     if kind == "builtin":
         if name not in builtins:
@@ -245,7 +273,7 @@ def find_scene(spec: str, *, data_dir: str | os.PathLike | None = None) -> Scene
     if name in builtins:
         also = ""
         if name in BENCHMARK_SCENES:
-            also = f" (no benchmark data for bench:{name} at {looked[0]})"
+            also = f" (no benchmark data for bench:{name} at {' or '.join(looked)})"
         return builtin_choice(
             f"scene {name!r}: the built-in mesh {STATIC_MESHES / builtins[name]['file']}{also}"
         )
@@ -365,6 +393,7 @@ __all__ = [
     "SceneChoice",
     "benchmark_data_dir",
     "builtin_meshes",
+    "data_dir_help",
     "find_scene",
     "mesh_data_dir",
     "prepare_scene",

@@ -116,6 +116,25 @@ def test_data_dir_argument_and_fetch_layout(tmp_path, no_data):
     assert scenes.benchmark_data_dir(root) == root / "benchmark_scenes"
 
 
+def test_defaults_in_order_each_scene_from_the_first_that_has_it(monkeypatch, tmp_path):
+    # A partial `tsvec data fetch` (spot only) in the studio data folder does not hide the
+    # torus that ../shared beside the checkout has; meshes come from beside the scene's folder.
+    monkeypatch.delenv("TSVEC_DATA_DIR", raising=False)
+    monkeypatch.delenv("TSVEC_MESH_DIR", raising=False)
+    monkeypatch.setenv("TSVEC_STUDIO_DATA_DIR", str(tmp_path / "studio"))
+    _fake_benchmark(tmp_path / "studio" / "benchmark_scenes", "spot")
+    _fake_benchmark(tmp_path / "shared" / "benchmark_scenes", "torus")
+    (tmp_path / "shared" / "meshes").mkdir()
+    monkeypatch.setattr(scenes, "_checkout_root", lambda: tmp_path / "repo")
+    spot, torus = scenes.find_scene("spot"), scenes.find_scene("bench:torus")
+    assert spot.path.is_relative_to(tmp_path / "studio") and spot.mesh_dir is None
+    assert torus.path.is_relative_to(tmp_path / "shared")
+    assert torus.mesh_dir == tmp_path / "shared" / "meshes"
+    with pytest.raises(TsvecInputError) as e:
+        scenes.find_scene("bench:hand")
+    assert str(tmp_path / "studio") in str(e.value) and str(tmp_path / "shared") in str(e.value)
+
+
 def test_scene_label_is_file_name_safe():
     assert scenes.scene_label("builtin:torus") == "torus"
     assert scenes.scene_label("bench:torus") == "torus"
