@@ -135,28 +135,35 @@ def benchmark_dir(data_dir: Path | None = None) -> Path | None:
 
 
 def benchmark_sources(data_dir: Path | None = None) -> list[SceneSource]:
-    """The paper's scenes whose colored PLY is present in the benchmark folder."""
-    root = benchmark_dir(data_dir)
-    if root is None:
-        return []
-    try:
-        from tsvec_core._scene import BENCHMARK_SCENES
-    except ImportError:
-        return []
+    """The paper's scenes whose colored PLY is found: in ``<data_dir>/benchmark_scenes`` (the
+    studio's working folder; not when ``$TSVEC_DATA_DIR`` is set), else where ``tsvec plan``
+    finds them (:func:`app.scenes.find_scene`: ``$TSVEC_DATA_DIR``, else each scene from the
+    first default folder that has it)."""
+    from app.scenes import find_scene
+    from tsvec_core import BENCHMARK_SCENES
+
+    own = None
+    if data_dir is not None and not os.environ.get("TSVEC_DATA_DIR"):
+        own = Path(data_dir) / "benchmark_scenes"
     out = []
     for n, (ply_rel, _mesh_file, units) in BENCHMARK_SCENES.items():
-        if (root / ply_rel).is_file():
-            out.append(
-                SceneSource(
-                    key=f"benchmark:{n}",
-                    label=f"benchmark: {n}",
-                    kind="benchmark",
-                    name=n,
-                    path=root / ply_rel,
-                    units=_norm_units(units),
-                    description="paper benchmark scene with its ROI (tsvec authors' dataset)",
-                )
+        path = own / ply_rel if own is not None and (own / ply_rel).is_file() else None
+        if path is None:
+            try:
+                path = find_scene(f"bench:{n}").path
+            except TsvecInputError:
+                continue
+        out.append(
+            SceneSource(
+                key=f"benchmark:{n}",
+                label=f"benchmark: {n}",
+                kind="benchmark",
+                name=n,
+                path=path.resolve(),
+                units=_norm_units(units),
+                description="paper benchmark scene with its ROI (tsvec authors' dataset)",
             )
+        )
     return out
 
 
