@@ -99,6 +99,15 @@ def check_reachability(
     if stride > 1:
         overrides = {"velocity_limit": False, "max_iters_per_waypoint": 100} | overrides
     res = replay_ik(model, placement, poses[idx], config, **overrides)
+    return report_from_result(res, placement, idx)
+
+
+def report_from_result(
+    res: IkResult, placement: Placement, checked: np.ndarray | None = None
+) -> ReachReport:
+    """The :class:`ReachReport` of an IK result (e.g. of :func:`replay_ik`); ``checked``: the
+    original indices of its waypoints (default: all)."""
+    idx = np.arange(len(res.t)) if checked is None else np.asarray(checked, int)
     margins = res.joint_limit_margin_per_waypoint
     return ReachReport(
         reachable=res.reachable,
@@ -195,6 +204,7 @@ _H_MAX = 1.05
 _YAWS = np.arange(-180.0, 180.0, 15.0)
 _RHO_BANDS = (0.35, 0.5)  # strata of the IK checks: distance bands (m) ...
 _BOTTOM_BANDS = (0.2, 0.45)  # ... and bands of the object's bottom above the table (m)
+N_EXPLORE = 12  # strata checked before a local search from the best so far
 BASE_CLEARANCE = 0.15  # m: the object keeps this far from the base axis (link0 is 0.11 m wide)
 
 
@@ -327,72 +337,97 @@ def suggest_placement(
                int(np.digitize(bottom, _BOTTOM_BANDS)), e[4])  # fmt: skip
         if key not in strata or e[0] > strata[key][0]:
             strata[key] = e
-    short = sorted(strata.values(), key=lambda e: -e[0])[:max_verified]
+    # Round robin over the bottom-height bands: the map scores a low object worse than the IK
+    # does (its table clearance is conservative), so no band may wait behind another.
+    bands: dict[int, list] = {}
+    for k, e in sorted(strata.items(), key=lambda kv: -kv[1][0]):
+        bands.setdefault(k[2], []).append(e)
+    queues = sorted(bands.values(), key=lambda q: -q[0][0])
+    short = [q[i] for i in range(max(map(len, queues), default=0)) for q in queues if i < len(q)]
+    short = short[:max_verified]
     lap("proxy")
     # 4. real IK, every waypoint, in that order; then a local search around the best
     per_check = 0.0
 
-    def verify(y: float, r: float, h: float, al: float, sc: float, limit: int) -> bool:
-        """Real IK at one candidate, stopped after ``limit`` failing waypoints; False when the
-        time budget does not allow it."""
+    def verify(y: float, r: float, h: float, al: float, sc: float, limit: int) -> bool | None:
+        """Real IK at one candidate, stopped after ``limit`` failing waypoints. Returns None
+        when the time budget does not allow it, else whether the IK was stopped."""
         nonlocal best_rep, best, per_check, verified
         if time.perf_counter() - t0 + per_check > time_budget_s:
-            return False
+            return None
         g1, c1 = cands(np.array([y]), np.array([r]), np.array([h]), al)
         if not feasible(g1, c1)[0]:
-            return True
+            return False
         pl = _candidate(start, c0, g1[0], c1[0])
         t1 = time.perf_counter()
         rep = check_reachability(model, pl, poses, cfg, stop_after_failures=limit)
         per_check = max(per_check, time.perf_counter() - t1)
         verified += 1
+        stopped = bool(np.isinf(rep.worst_position_error_mm))
         checks.append(
             dict(yaw_deg=float(y), rho_m=float(r), height_m=float(h), proxy=float(sc),
-                 unreachable=placement_measure(rep)[0],
-                 stopped=bool(np.isinf(rep.worst_position_error_mm)))
+                 unreachable=placement_measure(rep)[0], stopped=stopped)
         )  # fmt: skip
         if is_better(rep, best_rep):
             best_rep, best = rep, (pl, c1[0] - c0, float(np.rad2deg(g1[0])))
             best_params[:] = [y, r, h, al]
-        return True
+        return stopped
 
     best_params: list[float] = []
-    # A candidate with more failing waypoints than the best so far cannot win, so its IK stops
-    # there; but stopping still costs those waypoints (up to 30 IK steps each). So while
-    # nothing beats the start, candidates are first stopped at a quarter of its count, the
-    # stopped ones then run again at half, then at the full count.
     n0 = placement_measure(start_report)[0]
-    pending = short
-    for frac in (0.25, 0.5, 1.0):
-        again = []
-        for sc, y, r, h, al in pending:
-            n_best = placement_measure(best_rep)[0]
-            limit = n_best if best_params else min(n_best, max(1, int(frac * n0)))
-            if best_rep.reachable or not verify(y, r, h, al, sc, limit):
-                break
-            if checks[-1]["stopped"] and limit < n_best:
-                again.append((sc, y, r, h, al))
-        if best_params or best_rep.reachable:
-            break
-        pending = again
-    # Local search (steps of 15°, 5 cm, then half) around the best while time is left.
-    seen = {tuple(np.round(c[k], 4) for k in ("yaw_deg", "rho_m", "height_m")) for c in checks}
-    for step in (1.0, 0.5):
-        improved = bool(best_params)
-        while improved and not best_rep.reachable:
-            improved = False
-            y0, r0, h0, al = best_params
-            for dy, dr, dh in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)):
-                cand = (y0 + 15 * step * dy, r0 + 0.05 * step * dr, h0 + 0.05 * step * dh)
-                if tuple(np.round(cand, 4)) in seen:
-                    continue
-                seen.add(tuple(np.round(cand, 4)))
-                before = best_params[:3]
-                if not verify(*cand, al, float("nan"), placement_measure(best_rep)[0]):
-                    return done(best_rep, best)
-                if best_params[:3] != before:
-                    improved = True
-                    break
+
+    def explore(queue: list) -> bool:
+        """IK checks of ``queue`` in order; False when out of time. A candidate with more
+        failing waypoints than the best so far cannot win, so its IK stops there; stopping
+        still costs those waypoints (up to 30 IK steps each), so while nothing beats the start
+        candidates are first stopped at a quarter of its count, the stopped ones then run again
+        at half, then at the full count."""
+        pending = queue
+        for frac in (0.25, 0.5, 1.0):
+            again = []
+            for sc, y, r, h, al in pending:
+                if best_rep.reachable:
+                    return True
+                n_best = placement_measure(best_rep)[0]
+                limit = n_best if best_params else min(n_best, max(1, int(frac * n0)))
+                stopped = verify(y, r, h, al, sc, limit)
+                if stopped is None:
+                    return False
+                if stopped and limit < n_best:
+                    again.append((sc, y, r, h, al))
+            if best_params:
+                return True
+            pending = again
+        return True
+
+    def local_search() -> bool:
+        """Coordinate steps (15°, 5 cm, then half) from the best; False when out of time."""
+        seen = {tuple(np.round([c["yaw_deg"], c["rho_m"], c["height_m"]], 4)) for c in checks}
+        for step in (1.0, 0.5):
+            moved = bool(best_params)
+            while moved and not best_rep.reachable:
+                moved = False
+                y0, r0, h0, al = best_params
+                for dy, dr, dh in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1),
+                                   (0, 0, -1)):  # fmt: skip
+                    cand = (y0 + 15 * step * dy, r0 + 0.05 * step * dr, h0 + 0.05 * step * dh)
+                    if tuple(np.round(cand, 4)) in seen:
+                        continue
+                    seen.add(tuple(np.round(cand, 4)))
+                    before = best_params[:3]
+                    n_best = placement_measure(best_rep)[0]
+                    if verify(*cand, al, float("nan"), n_best) is None:
+                        return False
+                    if best_params[:3] != before:
+                        moved = True
+                        break
+        return True
+
+    # The first strata, then (once something beats the start) a local search from the best,
+    # then the remaining strata, as long as the time budget lasts.
+    head, tail = short[:N_EXPLORE], short[N_EXPLORE:]
+    if explore(head) and (not best_params or local_search()) and explore(tail):
+        local_search()
     return done(best_rep, best)
 
 

@@ -26,14 +26,20 @@ verifies its choice with the real IK.
 
 from __future__ import annotations
 
+import hashlib
+import logging
+import os
 import threading
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import trimesh
 from scipy import ndimage
 
 from ._model import PandaModel, _quat_to_mat
+
+log = logging.getLogger("tsvec.robot")
 
 # Bins: radius and height (m), pen-axis polar and azimuth angle (in the flange's azimuth frame).
 DR = 0.05
@@ -194,16 +200,47 @@ class ReachMap:
 
 _MAPS: dict[bytes, ReachMap] = {}
 _MAPS_LOCK = threading.Lock()
+_FORMAT = 1  # bump when the map's construction changes (the disk cache key includes it)
 
 
-def reach_map(model: PandaModel, n_samples: int = N_SAMPLES, seed: int = 0) -> ReachMap:
-    """The reachability map of ``model``'s arm (built once per process and arm, ~1 s)."""
+def _cache_file(key: bytes) -> Path:
+    root = Path(os.environ.get("TSVEC_CACHE_DIR") or Path.home() / ".cache" / "tsvec")
+    return root / "robot" / f"reachmap-{hashlib.sha1(key).hexdigest()[:16]}.npz"
+
+
+def reach_map(
+    model: PandaModel, n_samples: int = N_SAMPLES, seed: int = 0, *, disk_cache: bool = True
+) -> ReachMap:
+    """The reachability map of ``model``'s arm: built once (~1 s on 2 cores), then kept in
+    memory and in ``$TSVEC_CACHE_DIR`` (default ``~/.cache/tsvec``) ``/robot/``, keyed by the
+    arm's kinematics, the bins and the sampling; an unreadable cache file is rebuilt."""
     chain = _Chain.of(model)
-    key = chain.key() + np.array([n_samples, seed]).tobytes()
+    bins = np.array([DR, DZ, R_MAX, Z_MIN, Z_MAX, N_POLAR, N_AZIM, KEEP, JOINT_MARGIN,
+                     TABLE_CLEARANCE, n_samples, seed, _FORMAT], float)  # fmt: skip
+    key = chain.key() + np.concatenate([chain.q_lower, chain.q_upper, bins]).tobytes()
     with _MAPS_LOCK:
-        if key not in _MAPS:
-            _MAPS[key] = _build(chain, n_samples, seed)
-        return _MAPS[key]
+        if key in _MAPS:
+            return _MAPS[key]
+        path = _cache_file(key) if disk_cache else None
+        rm = None
+        if path is not None and path.is_file():
+            try:
+                with np.load(path) as z:
+                    rm = ReachMap(z["counts"], z["kept"], z["q"], z["phi"], n_samples, chain)
+            except (OSError, KeyError, ValueError) as e:
+                log.warning("reachability map cache %s unreadable (%s): rebuilding", path, e)
+        if rm is None:
+            rm = _build(chain, n_samples, seed)
+            if path is not None:
+                try:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+                    np.savez(tmp, counts=rm.counts, kept=rm.kept, q=rm.q, phi=rm.phi)
+                    os.replace(tmp, path)
+                except OSError as e:
+                    log.warning("reachability map not cached in %s: %s", path, e)
+        _MAPS[key] = rm
+        return rm
 
 
 def _build(chain: _Chain, n_samples: int, seed: int) -> ReachMap:
@@ -225,11 +262,13 @@ def _build(chain: _Chain, n_samples: int, seed: int) -> ReachMap:
     start = np.searchsorted(fs, np.arange(n_cells))
     rank = np.arange(len(fs)) - start[fs]
     sel = rank < KEEP
-    kept = np.full((n_cells, KEEP), -1, np.int64)
+    kept = np.full((n_cells, KEEP), -1, np.int32)
     ids = np.arange(int(sel.sum()))
     kept[fs[sel], rank[sel]] = ids
     src = order[sel]
-    return ReachMap(counts, kept, q[src].astype(np.float32), phi[src], n_samples, chain)
+    return ReachMap(
+        counts, kept, q[src].astype(np.float32), phi[src].astype(np.float32), n_samples, chain
+    )
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,7 @@ TRACE_RGBA = (0.8, 0.0, 0.8, 1.0)
 TIP_OK_RGBA = (0.1, 0.8, 0.2, 1.0)
 TIP_BAD_RGBA = (0.95, 0.1, 0.1, 1.0)
 MAX_SEGMENTS = 600  # per polyline drawn (path, trace): longer ones are subsampled
+MAX_FRAMES = 20_000
 
 
 class VideoUnavailable(TsvecInputError):
@@ -111,6 +112,25 @@ def _parse_size(size: str | tuple[int, int]) -> tuple[int, int]:
     return w, h
 
 
+def validate_video_args(
+    size: str | tuple[int, int], fps: float, speed: float, duration_s: float, max_frames: int
+) -> tuple[int, int, int]:
+    """Check the video settings for a replay of ``duration_s`` seconds; returns
+    ``(width, height, frames)`` or raises :class:`TsvecInputError` (one line)."""
+    w, h = _parse_size(size)
+    if not (np.isfinite(fps) and 1 <= fps <= 120):
+        raise TsvecInputError(f"video fps: must be in [1, 120], got {fps}")
+    if not (np.isfinite(speed) and 0.01 <= speed <= 1000):
+        raise TsvecInputError(f"video speed: must be in [0.01, 1000], got {speed}")
+    n = max(1, int(np.floor(duration_s / speed * fps)) + 1)
+    if n > max_frames:
+        raise TsvecInputError(
+            f"video: {n} frames ({duration_s / speed:.0f} s at {fps:g} fps) is more than "
+            f"{max_frames}; raise the speed: --video-speed {duration_s * fps / max_frames:.2g}"
+        )
+    return w, h, n
+
+
 def _add_capsule(scn, a, b, radius, rgba) -> None:
     if scn.ngeom >= scn.maxgeom:
         return
@@ -178,7 +198,7 @@ def render_replay(
     size: str | tuple[int, int] = (640, 480),
     fps: float = 30.0,
     speed: float = 1.0,
-    max_frames: int = 20_000,
+    max_frames: int = MAX_FRAMES,
 ) -> VideoInfo:
     """Write an MP4 of ``result`` (the joints of :func:`app.robot.replay_ik`) to ``path``.
 
@@ -190,19 +210,9 @@ def render_replay(
         max_frames: refuse longer videos (raise ``speed`` or lower ``fps``).
     """
     t_start = time.perf_counter()
-    w, h = _parse_size(size)
-    if not (np.isfinite(fps) and 1 <= fps <= 120):
-        raise TsvecInputError(f"video fps: must be in [1, 120], got {fps}")
-    if not (np.isfinite(speed) and 0.01 <= speed <= 1000):
-        raise TsvecInputError(f"video speed: must be in [0.01, 1000], got {speed}")
     t = np.asarray(result.t, float)
-    duration = float(t[-1]) / speed if len(t) > 1 else 0.0
-    n_frames = max(1, int(np.floor(duration * fps)) + 1)
-    if n_frames > max_frames:
-        raise TsvecInputError(
-            f"video: {n_frames} frames ({duration:.0f} s at {fps:g} fps) is more than "
-            f"{max_frames}; raise the speed (e.g. --video-speed {duration * fps / max_frames:.1g})"
-        )
+    w, h, n_frames = validate_video_args(size, fps, speed, float(t[-1]), max_frames)
+    duration = float(t[-1]) / speed
     path = Path(path)
     if path.suffix.lower() != ".mp4":
         raise TsvecInputError(f"video: the file name must end in .mp4, got {path.name}")

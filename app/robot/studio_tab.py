@@ -58,7 +58,17 @@ from ._model import (
     robot_visuals,
 )
 from ._placement import _UP_AXES, UNIT_SCALE, Placement, placement_at, unit_scale
-from ._reach import NEAR_LIMIT_RAD, ReachReport, check_reachability, replay_ik, suggest_placement
+from ._reach import (
+    NEAR_LIMIT_RAD,
+    PlacementSuggestion,
+    ReachReport,
+    check_reachability,
+    placement_measure,
+    replay_ik,
+    report_from_result,
+    suggest_placement,
+)
+from ._reachmap import reach_map
 
 log = logging.getLogger("tsvec.studio.robot")
 
@@ -314,7 +324,7 @@ class RobotTab:
     """The Robot tab's state, GUI handles and scene nodes (one per studio)."""
 
     def __init__(
-        self, studio: Any, *, suggest_budget_s: float = 45.0, mesh_cell: float = 0.005
+        self, studio: Any, *, suggest_budget_s: float = 5.0, mesh_cell: float = 0.005
     ) -> None:
         self.studio = studio
         self.mesh_cell = float(mesh_cell)  # display decimation of the arm meshes (m)
@@ -336,6 +346,7 @@ class RobotTab:
         self.arm: dict[str, Any] = {}  # body name -> viser mesh handle
         self.replay: Replay | None = None
         self.report: ReachReport | None = None
+        self._report_key: tuple | None = None  # (scene, run, placement, pen, speed) of report
         self.frame = 0
         self._playing = False
         self._sim_t = 0.0
@@ -350,11 +361,23 @@ class RobotTab:
         up_dd = getattr(studio, "_up_dd", None)
         if up_dd is not None and hasattr(up_dd, "on_update"):
             up_dd.on_update(self._guard("Robot view")(lambda e: self._on_studio_up()))
+        # Build (or load) the placement search's reachability map in the job thread now, so
+        # that the first "Suggest placement" does not pay for it.
+        self._pool.submit(self._warm_up)
         self._player = threading.Thread(target=self._player_loop, name="tsvec-robot-player")
         self._player.daemon = True
         self._player.start()
 
     # ------------------------------------------------------------ lifecycle / helpers ----
+    def _warm_up(self) -> None:
+        try:
+            with self._draw_lock:
+                model = self._draw_model
+            if model is not None and not self._closed.is_set():
+                reach_map(model)
+        except Exception:
+            log.exception("robot tab: reachability map warm-up (the search builds it later)")
+
     def close(self) -> None:
         self._closed.set()
         self._pool.shutdown(wait=False, cancel_futures=True)
@@ -661,7 +684,12 @@ class RobotTab:
                 + errors_table(rep.result)
             )
             self.server.scene.remove_by_name(f"{ROOT}/trace")
-        self.report = None
+        with self._lock:
+            had, self.report, self._report_key = self.report is not None, None, None
+        if had or self._report_md.content:
+            self._report_md.content = (
+                "_Placement changed: press **Check reachability** or **Solve IK**._"
+            )
         self.server.scene.remove_by_name(f"{ROOT}/bad")
 
     def _edited(self) -> None:
@@ -839,6 +867,9 @@ class RobotTab:
                 scene_name=obj.name, object_key=obj.key,
             )  # fmt: skip
             self._install_replay(rep)
+            # The IK's own reachability report replaces whatever the IK folder showed before
+            # (an older check or suggestion): one current result, never stale text.
+            self._show_report(report_from_result(res, pl), len(poses), pl, poses, "Solve IK")
             verdict = "reachable" if res.reachable else "NOT reachable"
             self.notify(
                 "Solve IK",
@@ -846,6 +877,12 @@ class RobotTab:
                 f"{res.position_error_mm.max():.3f} mm / {res.orientation_error_deg.max():.3f}°",
                 error=not res.reachable,
             )
+            if not res.reachable:
+                self.notify(
+                    "Solve IK",
+                    "Some waypoints are not reachable here: **Suggest placement** searches a "
+                    "better placement (about 5 s) and applies it only if it is better.",
+                )
             return rep
 
         return self._submit("Solve IK", job)
@@ -857,49 +894,85 @@ class RobotTab:
         def job() -> ReachReport:
             model = self._job_model(obj, pl.scale, pen)
             rep = check_reachability(model, pl, poses, tool_speed=speed)
-            self._show_report(rep, len(poses), pl, poses)
+            self._show_report(rep, len(poses), pl, poses, "Check reachability")
             return rep
 
         return self._submit("Check reachability", job)
 
     def suggest_placement(self) -> Future:
         """Submit a placement search from the current placement (Future →
-        :class:`app.robot.PlacementSuggestion`); a found placement is applied."""
-        obj, _run, poses, pl, pen, speed = self._inputs()
+        :class:`app.robot.PlacementSuggestion`). The found placement is applied only when it
+        is better than the current one by the real IK (fewer unreachable waypoints, or as many
+        with lower errors); otherwise the current placement stays."""
+        obj, run, poses, pl, pen, speed = self._inputs()
         budget = self.suggest_budget_s
+        # A check or solve at this very placement and settings is the search's start report.
+        with self._lock:
+            last, last_key = self.report, self._report_key
+        key = self._report_key_of(obj, run, pl, pen, speed)
+        start_report = last if last is not None and last_key == key else None
 
-        def job():
+        def job() -> PlacementSuggestion:
             model = self._job_model(obj, pl.scale, pen)
             sug = suggest_placement(
-                model, poses, pl, IkConfig(tool_speed=speed), time_budget_s=budget
-            )
-            if sug.found:
+                model, poses, pl, IkConfig(tool_speed=speed), time_budget_s=budget,
+                start_report=start_report,
+            )  # fmt: skip
+            if sug.improved:
                 self.apply_placement(sug.placement)
-            self._show_report(sug.report, len(poses), sug.placement, poses)
-            move = ", ".join(f"{v:+.2f}" for v in sug.offset_m)
-            msg = (
-                f"moved ({move}) m, yaw {sug.yaw_deg:+g}° ({sug.tried} placements tried in "
-                f"{sug.seconds:.1f} s)"
-            )
-            if sug.found:
-                self.notify("Suggest placement", "Reachable placement applied: " + msg)
-            else:
-                self.notify(
-                    "Suggest placement",
-                    "No fully reachable placement found; best try (not applied): " + msg,
-                    error=True,
+            (n0, _), (n1, _) = placement_measure(sug.start_report), placement_measure(sug.report)
+            T = len(poses)
+            if sug.improved:
+                move = ", ".join(f"{v:+.2f}" for v in sug.offset_m)
+                head = (
+                    f"**Suggestion applied**: unreachable waypoints {n0} → {n1} of {T} "
+                    f"(moved ({move}) m, yaw {sug.yaw_deg:+.0f}°)"
                 )
-            self._report_md.content = (
-                f"**Suggestion** ({'applied' if sug.found else 'not reachable, not applied'}): "
-                f"{msg}\n\n" + self._report_md.content
+            elif sug.start_report.reachable:
+                head = f"**Already reachable**: all {T} waypoints; the placement is kept"
+            else:
+                head = (
+                    f"**No better placement found**: the current one is kept ({n0} of {T} "
+                    "unreachable)"
+                )
+            head += (
+                f"; {sug.tried} placements scored, {sug.verified} IK checks, {sug.seconds:.1f} s"
             )
+            self._show_report(sug.report, T, sug.placement, poses, "Suggest placement", head)
+            self.notify("Suggest placement", head.replace("**", ""), error=not sug.report.reachable)
             return sug
 
         return self._submit("Suggest placement", job)
 
-    def _show_report(self, rep: ReachReport, total: int, pl: Placement, poses: np.ndarray) -> None:
-        self.report = rep
-        self._report_md.content = reach_markdown(rep, total)
+    def _report_key_of(self, obj, run, pl: Placement, pen: float, speed: float) -> tuple:
+        return (obj.key, id(run), pl.scale, tuple(np.round(pl.T_base_object, 9)), pen, speed)
+
+    def _show_report(
+        self,
+        rep: ReachReport,
+        total: int,
+        pl: Placement,
+        poses: np.ndarray,
+        source: str,
+        head: str = "",
+    ) -> None:
+        """Show ``rep`` (the placement ``pl``) as the IK folder's one current report: it
+        replaces the previous report text, and its failing waypoints are drawn red."""
+        obj = self._obj
+        run = getattr(self.studio, "selected_run", None)
+        with self._lock:
+            self.report = rep
+            self._report_key = (
+                None
+                if obj is None
+                else self._report_key_of(
+                    obj, run, pl, float(self._pen_num.value), float(self._speed_num.value)
+                )
+            )
+        stamp = time.strftime("%H:%M:%S")
+        self._report_md.content = (
+            (head + "\n\n" if head else "") + f"_{source}, {stamp}:_ " + reach_markdown(rep, total)
+        )
         bad = np.unique(np.concatenate([rep.failing_waypoints, rep.collision_waypoints]))
         if len(bad):
             self.server.scene.add_point_cloud(
