@@ -150,11 +150,24 @@ def mesh_data_dir(data_dir: str | os.PathLike | None = None) -> Path | None:
 
 
 def builtin_meshes() -> dict[str, dict]:
-    """name -> entry of ``static_meshes/index.json`` (file, units, description, licence)."""
+    """name -> entry of ``static_meshes/index.json`` (file, units, description, licence).
+
+    Read as leniently as the studio's catalog: ``{"meshes": [...]}`` or a bare list; entries
+    without a file are left out, a missing ``name`` is the file's stem, and an unreadable index
+    lists nothing (``$TSVEC_STATIC_MESHES`` may point at any folder).
+    """
     index = STATIC_MESHES / "index.json"
-    if not index.is_file():
+    try:
+        raw = json.loads(index.read_text())
+    except (OSError, ValueError):
         return {}
-    return {m["name"]: m for m in json.loads(index.read_text())["meshes"]}
+    if isinstance(raw, dict):
+        raw = raw.get("meshes", [])
+    out: dict[str, dict] = {}
+    for e in raw if isinstance(raw, list) else []:
+        if isinstance(e, dict) and isinstance(e.get("file"), str):
+            out.setdefault(str(e.get("name") or Path(e["file"]).stem), e)
+    return out
 
 
 @dataclasses.dataclass(frozen=True)

@@ -27,6 +27,8 @@ import pytest
 import trimesh
 from _viser_ws import ViserWsClient
 
+from app.defaults import jax_cache_dir
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -47,9 +49,7 @@ def _start(data: Path, meshes: Path, log: Path) -> subprocess.Popen:
     env.update(
         OPENBLAS_NUM_THREADS="1",
         TSVEC_STATIC_MESHES=str(meshes),
-        TSVEC_JAX_CACHE=os.environ.get(
-            "TSVEC_JAX_CACHE", str(Path.home() / ".cache" / "tsvec" / "jax")
-        ),
+        TSVEC_JAX_CACHE=str(jax_cache_dir()),
         PYTHONPATH=str(REPO),
     )
     env.pop("TSVEC_HOST", None)

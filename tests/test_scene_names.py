@@ -135,6 +135,18 @@ def test_defaults_in_order_each_scene_from_the_first_that_has_it(monkeypatch, tm
     assert str(tmp_path / "studio") in str(e.value) and str(tmp_path / "shared") in str(e.value)
 
 
+def test_builtin_index_read_leniently(monkeypatch, tmp_path):
+    # $TSVEC_STATIC_MESHES may point at a folder whose index.json is a bare list (the studio's
+    # catalog accepts it too) or broken; listing benchmark scenes must not crash on it.
+    (tmp_path / "ball.obj").write_text("v 0 0 0\n")
+    monkeypatch.setattr(scenes, "STATIC_MESHES", tmp_path)
+    (tmp_path / "index.json").write_text('[{"name": "ball", "file": "ball.obj"}, {"name": "x"}]')
+    assert list(scenes.builtin_meshes()) == ["ball"]
+    assert scenes.find_scene("builtin:ball").path == tmp_path / "ball.obj"
+    (tmp_path / "index.json").write_text("{not json")
+    assert scenes.builtin_meshes() == {}
+
+
 def test_scene_label_is_file_name_safe():
     assert scenes.scene_label("builtin:torus") == "torus"
     assert scenes.scene_label("bench:torus") == "torus"
