@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-from _data import DATA, MESHES, needs_files, needs_scene
+from _data import DATA, MESHES, needs_files, scene_marks
 
 from tsvec_core._errors import TsvecInputError
 from tsvec_core._io import load_any, load_colored_ply, load_mesh, save_colored_ply
@@ -25,7 +25,7 @@ README_COUNTS = {
 }
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=needs_scene(n)) for n in README_COUNTS])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=scene_marks(n)) for n in README_COUNTS])
 def test_benchmark_colored_ply_counts(name: str) -> None:
     n_pts, n_roi, has_normals = README_COUNTS[name]
     assert DATA is not None
