@@ -57,9 +57,20 @@ from app import defaults
 from app.scenes import data_dir_help, scene_label
 
 BENCH_SCENES = ("mustardbottle", "pig", "spot", "bunny", "hand", "torus")
-#: Table I order: single-trajectory group, then the particle group.
-METHOD_ORDER = ("lbfgs", "ipopt", "gn", "se", "batch-gn", "tsvec")
+#: Table I order: single-trajectory group, then the particle group. ``tsvec-paper`` is TSVEC
+#: with the paper's literal update (``PlanConfig(variant="paper")``), run beside the default.
+METHOD_ORDER = ("lbfgs", "ipopt", "gn", "se", "batch-gn", "tsvec-paper", "tsvec")
 SINGLE = ("lbfgs", "ipopt", "gn")
+#: Benchmark entries that are a core method with settings of their own.
+BENCH_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "tsvec-paper": ("tsvec", {"variant": "paper"}),
+}
+
+
+def core_method(method: str) -> str:
+    """The tsvec_core method behind a benchmark entry (``tsvec-paper`` -> ``tsvec``)."""
+    return BENCH_VARIANTS[method][0] if method in BENCH_VARIANTS else method
+
 TERMS = ("V_s", "V_a", "V_f", "V_e", "V")
 COVERAGE = (
     "roi_covered_fraction",
@@ -74,6 +85,7 @@ METHOD_LABEL = {
     "gn": "GN",
     "se": "SE",
     "batch-gn": "Batch GN",
+    "tsvec-paper": "TSVEC (paper update)",
     "tsvec": "TSVEC",
 }
 SCENE_LABEL = {
@@ -177,14 +189,16 @@ PROFILES: dict[str, Profile] = {
             "gn": 20,
             "se": 3000,
             "batch-gn": 900,
+            "tsvec-paper": 3000,
             "tsvec": 3000,
         },
     ),
     # The quick profile keeps the paper's weights, modes, K, kernel, step sizes and footprint and
     # cuts what multiplies the cost (measured on the shared 2-core CPU, docs/benchmark.md):
-    # T = 100 instead of 200, N = 4 particles, TSVEC 60 iterations, SE 10x TSVEC (the paper's
-    # ratio), GN / Batch GN capped at 100 iterations (they stop at the paper's 1e-4 rule first),
-    # IPOPT with the limited-memory Hessian and a 20 s cap, one seed.
+    # T = 100 instead of 200, N = 8 particles, every iterative method capped at 200 iterations
+    # (TSVEC and SE stop earlier by the stopping rule, GN / Batch GN by the paper's 1e-4 rule;
+    # the paper-update TSVEC has no stopping rule and runs to the cap), SE 600 (3x), IPOPT with
+    # the limited-memory Hessian and a 20 s cap, one seed.
     "quick": Profile(
         name="quick",
         steps=defaults.steps("fast"),  # T = 100, the horizon of `tsvec plan` and the studio
@@ -192,12 +206,21 @@ PROFILES: dict[str, Profile] = {
         methods={
             "lbfgs": dict(iters=300),
             "ipopt": dict(iters=200, time_limit=20.0, ipopt_hessian="limited-memory"),
-            "gn": dict(iters=100),
-            "se": dict(n_particles=4, iters=600),
-            "batch-gn": dict(n_particles=4, iters=100),
-            "tsvec": dict(n_particles=4, iters=60),
+            "gn": dict(iters=200),
+            "se": dict(n_particles=8, iters=600),
+            "batch-gn": dict(n_particles=8, iters=200),
+            "tsvec-paper": dict(n_particles=8, iters=200),
+            "tsvec": dict(n_particles=8, iters=200),
         },
-        estimate_s={"lbfgs": 20, "ipopt": 25, "gn": 25, "se": 90, "batch-gn": 50, "tsvec": 45},
+        estimate_s={
+            "lbfgs": 20,
+            "ipopt": 25,
+            "gn": 15,
+            "se": 60,
+            "batch-gn": 30,
+            "tsvec-paper": 60,
+            "tsvec": 30,
+        },
     ),
     # Test-suite profile: tiny scenes (built-in meshes), short horizon, few iterations.
     "smoke": Profile(
@@ -210,6 +233,7 @@ PROFILES: dict[str, Profile] = {
             "gn": dict(iters=5),
             "se": dict(n_particles=3, iters=5),
             "batch-gn": dict(n_particles=3, iters=5),
+            "tsvec-paper": dict(n_particles=3, iters=5),
             "tsvec": dict(n_particles=3, iters=5),
         },
         scene_config=dict(n_points=1500, n_eig=30, knn_k=16),
@@ -374,13 +398,18 @@ def _fmt_s(s: float) -> str:
 def _plan_config(profile: Profile, method: str, scene: str, seed: int, overrides: dict):
     from tsvec_core import PlanConfig
 
-    kw = dict(profile.methods.get(method, {}))
+    base = core_method(method)
+    kw = dict(BENCH_VARIANTS.get(method, (base, {}))[1])
+    kw.update(profile.methods.get(method, profile.methods.get(base, {})))
     kl = profile.torus_kernel_length if scene_label(scene) == "torus" else profile.kernel_length
     kw.update(kernel_length=kl, seed=seed, report_every=1.0)
     kw.update({k: v for k, v in overrides.items() if v is not None})
-    if method not in ("tsvec", "se", "batch-gn"):
+    if base not in ("tsvec", "se", "batch-gn"):
         kw.pop("n_particles", None)
-    return PlanConfig.paper(method, **kw)
+    if base not in ("tsvec", "se"):
+        for k in ("kernel", "variant"):
+            kw.pop(k, None)
+    return PlanConfig.paper(base, **kw)
 
 
 @dataclasses.dataclass
@@ -493,7 +522,7 @@ def execute_run(
     """
     from tsvec_core import make_trajectory, plan
 
-    res = plan(prep.problem, method, cfg, on_progress=on_progress, units=prep.scene.units)
+    res = plan(prep.problem, cfg, on_progress=on_progress, units=prep.scene.units)
     compile_s = 0.0
     if (prep.name, method) not in compiled and method != "ipopt":
         compiled.add((prep.name, method))
@@ -913,7 +942,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--methods",
         nargs="+",
-        help="subset of methods, space- or comma-separated (default: all six)",
+        help="subset of methods, space- or comma-separated: "
+        f"{', '.join(METHOD_ORDER)} (default: all)",
     )
     p.add_argument("--seeds", type=int, help="seeds per particle method (default: the profile's)")
     p.add_argument(
@@ -926,6 +956,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="override the horizon T")
     p.add_argument("--particles", type=int, help="override N of the particle methods")
     p.add_argument("--iters", type=int, help="override the iteration cap of every method")
+    p.add_argument(
+        "--kernel",
+        choices=("timestep", "trajectory"),
+        help="override the Stein kernel of TSVEC and SE (default: each variant's)",
+    )
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        help="wall-time budget of every run in seconds (default: none; IPOPT: the profile's)",
+    )
     p.add_argument(
         "--report-only", action="store_true", help="only rebuild tables and plots from --out"
     )
@@ -940,6 +980,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def bench_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """PlanConfig overrides named on the command line (None = the profile's value)."""
+    return {
+        "n_particles": args.particles,
+        "iters": args.iters,
+        "kernel": args.kernel,
+        "time_limit": args.time_limit,
+    }
+
+
 def configure_jax(cache: str | None) -> None:
     """Persistent XLA compilation cache (``--jax-cache``) for this process and Ray workers."""
     defaults.enable_jax_cache(cache or defaults.jax_cache_dir())
@@ -950,13 +1000,13 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(argv) if argv is not None else None)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     configure_jax(args.jax_cache)
-    from tsvec_core import METHODS, TsvecInputError
+    from tsvec_core import TsvecInputError
 
     profile = PROFILES[args.profile]
     methods = split_list(args.methods) or list(METHOD_ORDER)
-    bad = [m for m in methods if m not in METHODS]
+    bad = [m for m in methods if m not in METHOD_ORDER]
     if bad:
-        sys.stderr.write(f"tsvec bench: unknown method(s) {bad}; choose from {METHODS}\n")
+        sys.stderr.write(f"tsvec bench: unknown method(s) {bad}; choose from {METHOD_ORDER}\n")
         return 2
     methods = [m for m in METHOD_ORDER if m in methods]
     seeds = args.seeds if args.seeds is not None else profile.seeds
@@ -982,7 +1032,7 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
             out=out,
             data_dir=args.data_dir,
             resume=args.resume,
-            overrides={"n_particles": args.particles, "iters": args.iters},
+            overrides=bench_overrides(args),
             steps=args.steps,
             ray=bench_ray.options_from_args(args),
         )

@@ -29,15 +29,17 @@ METHOD_COLOR = {
     "gn": "#1f77b4",
     "se": "#7f7f7f",
     "batch-gn": "#ff7f0e",
+    "tsvec-paper": "#e377c2",
     "tsvec": "#d62728",
 }
-ORDER = ("lbfgs", "ipopt", "gn", "se", "batch-gn", "tsvec")
+ORDER = ("lbfgs", "ipopt", "gn", "se", "batch-gn", "tsvec-paper", "tsvec")
 LABEL = {
     "lbfgs": "LBFGS",
     "ipopt": "IPOPT",
     "gn": "GN",
     "se": "SE",
     "batch-gn": "Batch GN",
+    "tsvec-paper": "TSVEC (paper update)",
     "tsvec": "TSVEC",
 }
 

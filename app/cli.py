@@ -81,8 +81,36 @@ def _preset_table() -> str:
     return "\n".join(rows)
 
 
+#: ``tsvec plan`` options that name a PlanConfig setting: option dest -> config field.
+PLAN_SETTING_OPTIONS = {
+    "particles": "n_particles",
+    "iters": "iters",
+    "seed": "seed",
+    "step_size": "step",
+    "kernel_length": "kernel_length",
+    "kernel": "kernel",
+    "variant": "variant",
+    "step_control": "step_control",
+    "polish": "polish",
+    "repulsion_half_life": "repulsion_half_life",
+    "stop_window": "stop_window",
+    "stop_tol": "stop_tol",
+    "time_limit": "time_limit",
+}
+
+
+def plan_overrides(args: argparse.Namespace) -> dict:
+    """The PlanConfig settings named on the command line (unset options keep the preset's)."""
+    out = {}
+    for dest, field in PLAN_SETTING_OPTIONS.items():
+        v = getattr(args, dest)
+        if v is not None:
+            out[field] = v
+    return out
+
+
 def plan_parser() -> argparse.ArgumentParser:
-    from tsvec_core import METHODS, PlanConfig, Weights
+    from tsvec_core import METHODS, VARIANTS, PlanConfig, Weights
 
     from . import defaults
     from .scenes import data_dir_help
@@ -146,6 +174,48 @@ def plan_parser() -> argparse.ArgumentParser:
         "whole-trajectory RBF (docs/benchmark.md) (default: the preset's)",
     )
     p.add_argument(
+        "--variant",
+        choices=tuple(VARIANTS),
+        help="TSVEC/SE update: robust (convergent: step control, polish, stopping rule) or "
+        "paper (the paper's literal update, run to the cap); docs/formulation.md "
+        f"(default: {base.variant})",
+    )
+    p.add_argument(
+        "--step-control",
+        action=argparse.BooleanOptionalAction,
+        help="tsvec: per-particle accept/reject with Levenberg-Marquardt damping "
+        "(default: the variant's)",
+    )
+    p.add_argument(
+        "--polish",
+        action=argparse.BooleanOptionalAction,
+        help="tsvec: finish with independent damped Gauss-Newton steps once the particles "
+        "stop interacting or stagnate (default: the variant's)",
+    )
+    p.add_argument(
+        "--repulsion-half-life",
+        type=float,
+        help="tsvec/se: halve the kernel repulsion every this many iterations, 0 = constant "
+        "(default: the variant's)",
+    )
+    p.add_argument(
+        "--stop-window",
+        type=int,
+        help="tsvec/se: stop when the best V improved by less than --stop-tol over this many "
+        "iterations, 0 = run to the cap (default: the variant's)",
+    )
+    p.add_argument(
+        "--stop-tol",
+        type=float,
+        help="relative tolerance of --stop-window (default: the variant's)",
+    )
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        help="wall-time budget in seconds: stop there and return the best so far "
+        "(default: none; ipopt: the preset's)",
+    )
+    p.add_argument(
         "--weights",
         help=f"w_s,w_a,w_f,w_e (default: {w.smooth:g},{w.align:g},{w.attach:g},{w.ergodic:g})",
     )
@@ -181,7 +251,7 @@ class _PlanProgress:
         self.stream.flush()
 
     def __call__(self, snap) -> None:
-        V = f"{float(snap.V[snap.best]):.4g}"
+        V = f"{float(snap.best_V[snap.best]):.4g}"
         if self.bar is None:
             from tqdm import tqdm
 
@@ -252,18 +322,7 @@ def plan_main(argv: Sequence[str] | None = None) -> int:
     # The optimiser's compiled chunks are cached on disk, shared with the studio and the bench.
     defaults.enable_jax_cache(defaults.jax_cache_dir(args.cache_dir))
     try:
-        overrides = {
-            k: v
-            for k, v in dict(
-                n_particles=args.particles,
-                iters=args.iters,
-                seed=args.seed,
-                step=args.step_size,
-                kernel_length=args.kernel_length,
-            ).items()
-            if v is not None
-        }
-        config = defaults.plan_config(args.method, args.preset, **overrides)
+        config = defaults.plan_config(args.method, args.preset, **plan_overrides(args))
         steps = args.steps if args.steps is not None else defaults.steps(args.preset)
         weights = None
         if args.weights:
