@@ -21,9 +21,10 @@ WORKDIR /opt/tsvec
 COPY scripts/install.sh scripts/install.sh
 RUN bash scripts/install.sh --system-only --image
 
-# Then the project itself, with the IPOPT baseline. GPU variant (see docs/deploy.md):
-#   docker build --build-arg TSVEC_EXTRAS=ipopt,gpu -t tsvec:gpu .
-ARG TSVEC_EXTRAS=ipopt
+# Then the project itself, with the IPOPT baseline and the MP4 encoder of `tsvec ik --video`.
+# GPU variant (see docs/deploy.md):
+#   docker build --build-arg TSVEC_EXTRAS=ipopt,video,gpu -t tsvec:gpu .
+ARG TSVEC_EXTRAS=ipopt,video
 COPY . .
 RUN bash scripts/install.sh --python-only --image --extras "${TSVEC_EXTRAS}"
 

@@ -7,8 +7,8 @@
 #   scripts/install.sh [--ci] [--with-browser] [--extras LIST] [--editable]
 #                      [--system-only | --python-only] [--image] [--python PATH]
 #
-#   --ci            install the test tools and Ray too (extras "test,ipopt,cluster" instead of
-#                   "ipopt"; the Ray test of `tsvec bench --ray` runs in CI)
+#   --ci            install the test tools and Ray too (extras "test,ipopt,cluster,video"
+#                   instead of "ipopt,video"; the Ray test of `tsvec bench --ray` runs in CI)
 #   --with-browser  also install Debian's chromium (the browser end-to-end tests drive it)
 #   --extras LIST   pip extras to install, comma separated (overrides --ci's choice)
 #   --editable      pip install -e (a development checkout) instead of a regular install
@@ -55,7 +55,7 @@ while [[ $# -gt 0 ]]; do
 done
 [[ $do_system -eq 1 || $do_python -eq 1 ]] || die "--system-only and --python-only exclude each other"
 if [[ -z "$extras" ]]; then
-    if [[ $ci -eq 1 ]]; then extras="test,ipopt,cluster"; else extras="ipopt"; fi
+    if [[ $ci -eq 1 ]]; then extras="test,ipopt,cluster,video"; else extras="ipopt,video"; fi
 fi
 
 # --- system packages (apt-get) ------------------------------------------------------------
@@ -64,6 +64,9 @@ apt_packages=(coinor-libipopt-dev liblapack-dev libblas-dev pkg-config build-ess
 # curl: the container's HEALTHCHECK; ca-certificates: pip over HTTPS on a slim base.
 apt_packages+=(curl ca-certificates)
 if [[ $browser -eq 1 ]]; then apt_packages+=(chromium); fi
+# Offscreen OpenGL for `tsvec ik --video` (MuJoCo via EGL on Mesa's software rasteriser: no GPU
+# or display needed).
+if [[ ",$extras," == *",video,"* ]]; then apt_packages+=(libegl1 libegl-mesa0 libgl1-mesa-dri); fi
 
 install_system() {
     command -v dpkg-query >/dev/null || die "dpkg-query not found: this script targets Debian 12"
@@ -131,6 +134,10 @@ PY
     fi
     if [[ ",$extras," == *",cluster,"* ]]; then
         (cd / && "$python_bin" -c 'import ray') || die "ray installed but does not import"
+    fi
+    if [[ ",$extras," == *",video,"* ]]; then
+        (cd / && "$python_bin" -c 'import imageio_ffmpeg; imageio_ffmpeg.get_ffmpeg_exe()') \
+            || die "imageio-ffmpeg installed but has no ffmpeg"
     fi
     log "python packages done"
 }

@@ -164,6 +164,46 @@ def _add_object(spec: mujoco.MjSpec, mesh_m: trimesh.Trimesh) -> None:
     )
 
 
+RENDER_MESH_CELL = 0.004  # m: vertex clustering of the arm's visual meshes for offscreen video
+
+
+def cluster_vertices(v: np.ndarray, f: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """A lighter mesh: vertices clustered on a ``cell`` grid (each cluster at the mean of its
+    vertices), degenerate and duplicate faces dropped. Returns ``(vertices, faces)``."""
+    v, f = np.asarray(v, float), np.asarray(f)
+    _, inv = np.unique(np.round(v / cell).astype(np.int64), axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    cnt = np.bincount(inv)
+    nv = np.zeros((len(cnt), 3))
+    np.add.at(nv, inv, v)
+    nv /= cnt[:, None]
+    nf = inv[f]
+    ok = (nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 0] != nf[:, 2])
+    _, keep = np.unique(np.sort(nf[ok], axis=1), axis=0, return_index=True)
+    return nv, nf[ok][np.sort(keep)]
+
+
+def _lighter_visual_meshes(spec: mujoco.MjSpec) -> None:
+    """Replace the arm's visual meshes (127k triangles) by clustered copies (software OpenGL
+    spends half a frame on them); a mesh that would lose its volume keeps the original."""
+    visual = {g.meshname for g in spec.geoms if g.contype == 0 and g.meshname}
+    for mesh in spec.meshes:
+        if mesh.name not in visual or not mesh.file:
+            continue
+        try:
+            tm = trimesh.load(ASSET_DIR / spec.meshdir / mesh.file, force="mesh", process=False)
+        except Exception:  # an unreadable copy: keep MuJoCo's own loading of the file
+            continue
+        v, f = cluster_vertices(tm.vertices, tm.faces, RENDER_MESH_CELL)
+        if len(f) < 4 or len(f) > 0.9 * len(tm.faces):
+            continue
+        if abs(trimesh.Trimesh(v, f, process=False).volume) < 0.5 * abs(tm.volume):
+            continue
+        mesh.file = ""
+        mesh.uservert = v.astype(np.float32).ravel().tolist()
+        mesh.userface = f.astype(np.int32).ravel().tolist()
+
+
 def _add_object_visual(spec: mujoco.MjSpec, mesh_m: trimesh.Trimesh) -> None:
     """The exact object mesh as a visual geom of the object body; its hull geom is hidden."""
     spec.add_mesh(
@@ -256,6 +296,7 @@ def load_panda(
             g = spec.geom(TABLE_GEOM)
             g.material, g.rgba = "grid", [1.0, 1.0, 1.0, 1.0]
     if for_rendering:
+        _lighter_visual_meshes(spec)
         spec.add_texture(
             name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
             builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.93, 0.95, 0.98],

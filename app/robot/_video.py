@@ -34,7 +34,7 @@ from ._ik import IkResult
 from ._model import PandaModel, load_panda
 from ._placement import Placement
 
-PATH_RGBA = (1.0, 0.55, 0.0, 1.0)
+PATH_RGBA = (1.0, 0.45, 0.0, 1.0)
 TRACE_RGBA = (0.8, 0.0, 0.8, 1.0)
 TIP_OK_RGBA = (0.1, 0.8, 0.2, 1.0)
 TIP_BAD_RGBA = (0.95, 0.1, 0.1, 1.0)
@@ -131,15 +131,15 @@ def validate_video_args(
     return w, h, n
 
 
-def _add_capsule(scn, a, b, radius, rgba) -> None:
+def _add_line(scn, a, b, width_px, rgba) -> None:
     if scn.ngeom >= scn.maxgeom:
         return
     g = scn.geoms[scn.ngeom]
     mujoco.mjv_initGeom(
-        g, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.eye(3).ravel(),
+        g, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), np.eye(3).ravel(),
         np.asarray(rgba, np.float32),
     )  # fmt: skip
-    mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, radius, np.asarray(a), np.asarray(b))
+    mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, width_px, np.asarray(a), np.asarray(b))
     scn.ngeom += 1
 
 
@@ -179,14 +179,16 @@ def _stand_box(rm: PandaModel, placement: Placement | None):
     return c, half, (0.72, 0.63, 0.52, 1.0)
 
 
-def _polyline(scn, pts: np.ndarray, radius: float, rgba) -> None:
+def _polyline(scn, pts: np.ndarray, width_px: float, rgba) -> None:
+    """Line segments through ``pts`` (lines, not capsules: 400 capsules double the software
+    rendering time of a frame)."""
     step = max(1, int(np.ceil((len(pts) - 1) / MAX_SEGMENTS)))
     p = pts[::step]
     if len(pts) and not np.array_equal(p[-1], pts[-1]):
         p = np.vstack([p, pts[-1]])
     for a, b in zip(p[:-1], p[1:], strict=True):
         if np.linalg.norm(b - a) > 1e-9:
-            _add_capsule(scn, a, b, radius, rgba)
+            _add_line(scn, a, b, width_px, rgba)
 
 
 def render_replay(
@@ -234,7 +236,7 @@ def render_replay(
     ctx, backend = _gl_context(w, h)
     writer = None
     try:
-        con = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_150)
+        con = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_100)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
         scn = mujoco.MjvScene(m, maxgeom=2 * MAX_SEGMENTS + 1000)
         opt, pert = mujoco.MjvOption(), mujoco.MjvPerturb()
@@ -262,21 +264,23 @@ def render_replay(
             mujoco.mjv_updateScene(m, d, opt, pert, cam, mujoco.mjtCatBit.mjCAT_ALL, scn)
             if stand is not None:
                 _add_box(scn, *stand)
-            _polyline(scn, planned, 0.0012, PATH_RGBA)
-            _polyline(scn, np.vstack([tips[: k + 1], d.site_xpos[rm.tool_site_id]]), 0.0016,
+            _polyline(scn, planned, 2.0, PATH_RGBA)
+            _polyline(scn, np.vstack([tips[: k + 1], d.site_xpos[rm.tool_site_id]]), 3.0,
                       TRACE_RGBA)  # fmt: skip
             ok = bool(result.waypoint_ok[k])
             _add_sphere(scn, d.site_xpos[rm.tool_site_id], 0.004,
                         TIP_OK_RGBA if ok else TIP_BAD_RGBA)  # fmt: skip
             mujoco.mjr_render(rect, scn, con)
-            text = (
-                f"t {tau:6.2f} / {t[-1]:.2f} s   waypoint {k} / {len(t) - 1}   "
-                f"{result.position_error_mm[k]:.2f} mm  {result.orientation_error_deg[k]:.2f} deg"
-                + ("" if ok else "   NOT OK")
+            labels = "time\nwaypoint\nerror" + ("\nspeed" if speed != 1 else "")
+            values = (
+                f"{tau:.2f} / {t[-1]:.2f} s\n{k} / {len(t) - 1}\n"
+                f"{result.position_error_mm[k]:.2f} mm, {result.orientation_error_deg[k]:.2f} deg"
+                + ("" if ok else "  NOT OK")
+                + (f"\nx{speed:g}" if speed != 1 else "")
             )
             mujoco.mjr_overlay(
-                mujoco.mjtFont.mjFONT_NORMAL, mujoco.mjtGridPos.mjGRID_BOTTOMLEFT, rect, text,
-                f"x{speed:g}" if speed != 1 else "", con,
+                mujoco.mjtFont.mjFONT_NORMAL, mujoco.mjtGridPos.mjGRID_TOPLEFT, rect, labels,
+                values, con,
             )  # fmt: skip
             mujoco.mjr_readPixels(rgb, None, rect, con)
             writer.send(np.ascontiguousarray(rgb[::-1]).tobytes())
