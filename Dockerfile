@@ -34,7 +34,8 @@ RUN groupadd --gid 10001 tsvec \
     && mkdir -p /data \
     && chown tsvec:tsvec /data
 
-# TSVEC_STUDIO_DATA_DIR: the studio's working folder (results, uploads, caches).
+# TSVEC_STUDIO_DATA_DIR: the studio's working folder (results, uploads). TSVEC_CACHE_DIR: scene
+# and SDF caches and, in jax/, the compiled XLA programs (shared by tsvec serve, plan and bench).
 # TSVEC_DATA_DIR / TSVEC_MESH_DIR: benchmark scenes and meshes, as `tsvec data fetch --data-dir
 # /data` lays them out. TSVEC_STATIC_MESHES: the built-in meshes shipped in the source tree.
 ENV TSVEC_STUDIO_DATA_DIR=/data \
