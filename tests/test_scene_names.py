@@ -268,7 +268,8 @@ def test_data_fetch_scene_list_takes_commas_and_prefixes(capsys):
 
 class _Snap:
     def __init__(self, i: int):
-        self.iteration, self.V, self.best = i, np.array([1.0 / i]), 0
+        self.iteration, self.best = i, 0
+        self.V = self.best_V = np.array([1.0 / i])  # the core's Snapshot: current and best V
 
 
 def test_progress_eta_starts_after_compilation():
