@@ -106,7 +106,8 @@ class FakePlan:
             terms = {"V_s": V / 4, "V_a": V / 4, "V_f": V / 4, "V_e": V / 4, "V": V}
             snap = SimpleNamespace(
                 iteration=it, total=config.iters, poses=X, V=V, terms=terms, best=0,
-                elapsed=k * self.dt, V_history=np.array(hist),
+                elapsed=k * self.dt, V_history=np.array(hist), best_V=V, best_poses=X[0],
+                phase="stein", method=config.method,
             )  # fmt: skip
             if on_progress is not None and on_progress(snap) is False:
                 status = "cancelled"

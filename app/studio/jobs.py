@@ -64,6 +64,7 @@ class PlanRequest:
     init_noise: float
     report_every: float
     weights: dict[str, float]
+    variant: str = "robust"  # TSVEC/SE update rule (tsvec_core.VARIANTS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,10 +76,13 @@ class LiveSnapshot:
     total: int
     poses: np.ndarray  # (N, T, 7) wxyz_xyz
     V: np.ndarray  # (N,)
-    terms: dict[str, np.ndarray]  # each (N,)
-    best: int
+    terms: dict[str, np.ndarray]  # each (N,), of each particle's best iterate
+    best: int  # the particle holding the lowest V seen so far
     elapsed: float
     V_history: np.ndarray  # (K, 2): iteration, best V so far at that snapshot
+    best_V: np.ndarray | None = None  # (N,) each particle's lowest V so far
+    best_poses: np.ndarray | None = None  # (T, 7) the best iterate so far: what Plan returns
+    phase: str = ""  # tsvec: "stein" or "polish"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,8 +132,25 @@ def load_scene(
     generation: int,
     scene_config: Any,
     cache_dir: Path,
+    in_child: bool = False,
 ) -> PreparedScene:
-    """Load a mesh / colored cloud / benchmark scene and build its spectral basis."""
+    """Load a mesh / colored cloud / benchmark scene and build its spectral basis.
+
+    With ``in_child`` the expensive part runs first in a child process that fills
+    ``cache_dir`` and is killed when the job is cancelled (app/studio/prepare_child.py); this
+    call then only reads the cache."""
+    if in_child:
+        from .prepare_child import Cancelled, prepare_in_child
+
+        ctx.progress(
+            f"Sampling {scene_config.n_points} points and computing {scene_config.n_eig} "
+            "Laplacian eigenfunctions (Cancel or a newer Load stops it)…"
+        )
+        try:
+            prepare_in_child(source, scene_config, cache_dir, cancelled=lambda: ctx.cancelled)
+        except Cancelled:
+            ctx.check_cancelled()
+            raise
     from tsvec_core import prepare_scene
     from tsvec_core._io import load_any
     from tsvec_core._scene import load_benchmark_scene, scene_from_mesh
@@ -240,6 +261,10 @@ def validate_request(req: PlanRequest, n_points: int) -> None:
 
     if req.method not in METHODS:
         raise TsvecInputError(f"method '{req.method}' is not one of {', '.join(METHODS)}")
+    from tsvec_core import VARIANTS
+
+    if req.variant not in VARIANTS:
+        raise TsvecInputError(f"update '{req.variant}' is not one of {', '.join(VARIANTS)}")
     for name, (lo, hi) in PLAN_PARAM_LIMITS.items():
         v = getattr(req, name)
         try:  # float(): a huge int (10**300) or a string must not raise TypeError here
@@ -280,6 +305,7 @@ def plan_config(req: PlanRequest) -> Any:
         seed=int(req.seed),
         init_noise=float(req.init_noise),
         report_every=float(req.report_every),
+        variant=str(req.variant),
     )
 
 
@@ -333,7 +359,9 @@ def run_plan(
     def on_progress(snap: Any) -> bool:
         V = np.asarray(snap.V, dtype=np.float64)
         best = int(snap.best)
-        vb = float(V[best]) if V.size else float("nan")
+        best_V = np.asarray(snap.best_V, dtype=np.float64)
+        # The lowest V seen so far: what the run returns if it stops now (never goes up).
+        vb = float(best_V[best]) if best_V.size else float("nan")
         history.append((int(snap.iteration), vb))
         live = LiveSnapshot(
             job_id=ctx.job_id,
@@ -345,10 +373,14 @@ def run_plan(
             best=best,
             elapsed=float(snap.elapsed),
             V_history=_readonly(np.asarray(history, dtype=np.float64)),
+            best_V=_readonly(best_V),
+            best_poses=_readonly(snap.best_poses),
+            phase=str(snap.phase),
         )
         publish(live)
         ctx.progress(
-            f"{req.method}: iteration {snap.iteration}/{snap.total}, V = {vb:.5g}",
+            f"{req.method}: iteration {snap.iteration}/{snap.total}, best V = {vb:.5g}"
+            + (" (polishing)" if snap.phase == "polish" else ""),
             snap.iteration / max(1, snap.total),
         )
         return not ctx.cancelled

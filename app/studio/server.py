@@ -38,6 +38,7 @@ import numpy as np
 import viser
 
 from app import defaults
+from tsvec_core import VARIANTS
 from tsvec_core._errors import TsvecInputError
 
 from . import draw
@@ -145,6 +146,8 @@ class StudioOptions:
         upload_stall_s: an unfinished upload that sends nothing for this long is dropped.
         parse_inline_mb, parse_timeout_s, parse_memory_mb: uploads larger than
             ``parse_inline_mb`` are parsed in a child process limited to that time and memory.
+        prepare_child_min_points: scenes of at least this many points are prepared in a
+            child process that a newer Load / shutdown kills (0: always in the worker).
     """
 
     data_dir: Path
@@ -170,6 +173,7 @@ class StudioOptions:
     upload_inflight_mb: float | None = None
     upload_stall_s: float = 120.0
     parse_inline_mb: float = 1.0
+    prepare_child_min_points: int = 5000
     parse_timeout_s: float = 120.0
     parse_memory_mb: float = 3072.0
     cache_dir: Path | None = None
@@ -436,6 +440,13 @@ class Studio:
                     for k in ("smooth", "align", "attach", "ergodic")
                 }
             with gui.add_folder("Advanced", expand_by_default=False):
+                self._variant_dd = gui.add_dropdown(
+                    "TSVEC update",
+                    tuple(VARIANTS),
+                    initial_value="robust",
+                    hint="robust: step control, Gauss-Newton polish and a stopping rule "
+                    "(converges); paper: the paper's literal update, run to the iteration cap",
+                )
                 self._init_noise = gui.add_number("Init noise", 0.005, min=0.0, max=1.0, step=0.001)
                 self._report_every = gui.add_number(
                     "Update every (s)", 0.3, min=0.05, max=60.0, step=0.05
@@ -724,8 +735,12 @@ class Studio:
         sdf_cfg = self._current_sdf_config()
         cache = self.cache_dir
 
+        min_child = int(self.options.prepare_child_min_points)
+        in_child = 0 < min_child <= int(scene_cfg.n_points)
+
         def job(ctx):
-            prepared = load_scene(ctx, src, generation=gen, scene_config=scene_cfg, cache_dir=cache)
+            prepared = load_scene(ctx, src, generation=gen, scene_config=scene_cfg,
+                                  cache_dir=cache, in_child=in_child)  # fmt: skip
             ctx.check_cancelled()
             ctx.progress("Scene ready to paint; training the SDF…", payload=prepared)
             return train_scene_sdf(ctx, prepared, sdf_config=sdf_cfg, cache_dir=cache)
@@ -1056,6 +1071,7 @@ class Studio:
             init_noise=float(self._init_noise.value),
             report_every=float(self._report_every.value),
             weights={k: float(h.value) for k, h in self._w.items()},
+            variant=str(self._variant_dd.value),
         )
 
     def _on_plan(self, event) -> None:
@@ -1262,9 +1278,15 @@ class Studio:
                 )
             else:
                 scene.remove_by_name("/plan/particles")
+            # The best iterate so far (what the run returns), not the best particle's current one.
+            best_path = (
+                poses[snap.best]
+                if snap.best_poses is None
+                else self._lifted(np.asarray(snap.best_poses))
+            )
             scene.add_line_segments(
                 "/plan/best",
-                draw.polyline_segments(poses[snap.best, :, 4:]),
+                draw.polyline_segments(best_path[:, 4:]),
                 colors=draw.BEST_RGB,
                 thickness=4.0,
                 thickness_units="screen",
@@ -1279,14 +1301,21 @@ class Studio:
         self._live_md.content = (
             f"Iteration **{snap.iteration}** / {snap.total} · {snap.elapsed:.1f} s · "
             f"update #{self.draw_count}\n\n"
-            f"best V = **{float(snap.V[snap.best]):.5g}** (particle {snap.best} of {len(snap.V)})"
-            f"\n\n{terms}"
+            f"best V = **{self._best_v(snap):.5g}** (particle {snap.best} of {len(snap.V)})"
+            + (" · polishing" if snap.phase == "polish" else "")
+            + f"\n\n{terms}"
         )
         h = np.asarray(snap.V_history)
         if len(h) >= 1:
             x = h[:, 0] if len(h) > 1 else np.array([h[0, 0], h[0, 0] + 1])
             y = h[:, 1] if len(h) > 1 else np.array([h[0, 1], h[0, 1]])
             self._vplot.data = (x.astype(np.float64), np.maximum(y, 1e-12).astype(np.float64))
+
+    @staticmethod
+    def _best_v(snap) -> float:
+        """The lowest V seen so far (the status line and the panel show the same number)."""
+        V = snap.V if snap.best_V is None else snap.best_V
+        return float(np.asarray(V)[snap.best])
 
     def _lifted(self, poses: np.ndarray) -> np.ndarray:
         """Poses (..., 7) with positions lifted 1.5 point spacings off the surface (display)."""
