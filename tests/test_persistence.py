@@ -115,6 +115,8 @@ def test_kill_during_plan_keeps_finished_results(dirs):
         _wait(lambda: len(_complete_runs(results)) == 1, 150, "the first result folder", proc)
         # A long plan (same shapes: already compiled), killed while it runs.
         client.set("Iterations", 100_000)
+        # The paper's update has no stopping rule: the plan is still running when killed.
+        client.set("TSVEC update", "paper")
         time.sleep(0.3)
         client.click("Plan")
         _wait(lambda: _plan_running(tmp), 60, "the second plan to start", proc)
