@@ -294,3 +294,221 @@ def test_shared_pot_mesh_matches_generated():
 def test_config_validation():
     with pytest.raises(TsvecInputError, match="tool_speed"):
         IkConfig(tool_speed=0.0)
+
+
+# ------------------------------------------------------------------ placement search ---------
+REPO = Path(__file__).resolve().parents[1]
+POT_PLAN = REPO / "docs" / "data" / "pot_tsvec.json"  # a real TSVEC plan on the pot, mesh frame
+POT_OBJ = REPO / "static_meshes" / "pot.obj"
+
+
+@pytest.fixture(scope="module")
+def pot_plan():
+    from app.robot import read_trajectory
+
+    traj = read_trajectory(POT_PLAN)
+    mesh = trimesh.load(POT_OBJ, force="mesh")
+    return traj, mesh, load_panda(0.10, object_mesh=mesh, object_scale=1.0)
+
+
+def test_reachmap_fk_matches_mujoco():
+    from app.robot._reachmap import _Chain
+
+    m = load_panda(0.1)
+    chain = _Chain.of(m)
+    rng = np.random.default_rng(3)
+    q = rng.uniform(m.q_lower, m.q_upper, size=(50, 7))
+    org, axis = chain.fk(q)
+    sid = m.model.site(m.flange_site).id
+    for k in range(len(q)):
+        m.forward(q[k])
+        np.testing.assert_allclose(org["attachment"][k], m.data.site_xpos[sid], atol=1e-12)
+        np.testing.assert_allclose(axis[k], m.data.site_xmat[sid].reshape(3, 3)[:, 2], atol=1e-12)
+
+
+def test_reachmap_symmetry_and_disk_cache(tmp_path, monkeypatch):
+    from app.robot import _reachmap as rmod
+
+    monkeypatch.setenv("TSVEC_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(rmod, "_MAPS", {})
+    m = load_panda(0.1)
+    rm = rmod.reach_map(m, n_samples=50_000)
+    files = list((tmp_path / "robot").glob("reachmap-*.npz"))
+    assert len(files) == 1
+    # A kept configuration turned by joint 1 reaches its own cell: the map is looked up in the
+    # frame turned to the flange's azimuth.
+    kept = rm.q[:200].astype(float)
+    for dq1 in (0.0, 1.0, -2.0):
+        q = kept.copy()
+        q[:, 0] = dq1
+        org, axis = rm.chain.fk(q)
+        cnt, ids, phi = rm.lookup(org["attachment"], axis)
+        assert np.all(cnt > 0)
+    # a pose far out of reach is in no cell
+    cnt, _, _ = rm.lookup(np.array([[2.0, 0.0, 0.5]]), np.array([[0.0, 0.0, -1.0]]))
+    assert cnt[0] == 0
+    # the disk copy is read back as is
+    monkeypatch.setattr(rmod, "_MAPS", {})
+    rm2 = rmod.reach_map(m, n_samples=50_000)
+    np.testing.assert_array_equal(rm2.counts, rm.counts)
+    np.testing.assert_array_equal(rm2.q, rm.q)
+
+
+def test_object_distance_grid(pot):
+    from app.robot._reachmap import ObjectDistance
+
+    d = ObjectDistance.of(pot)
+    pts = np.array([[0.0, 0.0, 0.0], [POT_R + 0.05, 0.0, 0.0], [0.0, 0.0, 5.0]])
+    dist = d(pts)
+    assert dist[0] == 0.0  # inside
+    assert abs(dist[1] - 0.05) < 2 * d.cell  # 5 cm outside the side
+    assert np.isinf(dist[2])  # off the grid: far
+
+
+def test_stop_after_failures(model, pot):
+    poses = _letter_poses(40)
+    far = default_placement(pot.bounds, 1.0).moved((2.5, 0.0, 0.0))
+    full = replay_ik(model, far, poses, max_iters_per_waypoint=10, max_iters_first=50)
+    cut = replay_ik(
+        model, far, poses, max_iters_per_waypoint=10, max_iters_first=50, stop_after_failures=3
+    )
+    assert not cut.reachable and cut.collisions == []
+    assert cut.iterations.sum() < full.iterations.sum() / 5  # it stopped early
+    assert np.isinf(cut.position_error_mm[4:]).all()  # 4 failures (0..3) then stop
+    np.testing.assert_array_equal(cut.q[:4], full.q[:4])  # same IK up to the stop
+
+
+def test_is_better_and_measure(model, pot):
+    from app.robot._reach import is_better, placement_measure
+
+    poses = _letter_poses(30)
+    good = check_reachability(model, default_placement(pot.bounds, 1.0), poses)
+    far = check_reachability(
+        model, default_placement(pot.bounds, 1.0).moved((2.5, 0.0, 0.0)), poses,
+        max_iters_per_waypoint=5, max_iters_first=20,
+    )  # fmt: skip
+    assert placement_measure(good)[0] == 0 and placement_measure(far)[0] == 30
+    assert is_better(good, far) and not is_better(far, good) and not is_better(good, good)
+
+
+def test_suggestion_is_never_worse_than_the_start(model, pot):
+    poses = _letter_poses(40)
+    start = default_placement(pot.bounds, 1.0)
+    # already reachable: no search, the start comes back
+    sug = suggest_placement(model, poses, start)
+    assert sug.found and not sug.improved and sug.verified == 0
+    np.testing.assert_array_equal(sug.placement.T_base_object, start.T_base_object)
+    # no time for any candidate: the (bad) start comes back, marked as not improved
+    bad = start.moved((0.45, 0.0, 0.0))
+    sug = suggest_placement(model, poses, bad, time_budget_s=0.0)
+    assert not sug.improved and sug.verified == 0
+    np.testing.assert_array_equal(sug.placement.T_base_object, bad.T_base_object)
+    assert sug.report is sug.start_report
+
+
+def test_auto_placement_beats_the_default_on_the_pot_plan(pot_plan):
+    """The issue's case: the real pot plan leaves many waypoints unreachable at the default
+    placement; the search (a few seconds) must find a placement with fewer, by the real IK."""
+    from app.robot._reach import placement_measure
+
+    traj, mesh, model = pot_plan
+    start = default_placement(mesh.bounds, 1.0)
+    sug = suggest_placement(model, traj.poses, start, time_budget_s=8.0)
+    n0, _ = placement_measure(sug.start_report)
+    n1, _ = placement_measure(sug.report)
+    assert n0 > 0.2 * len(traj.poses)  # the default really is bad (67 of 200 here)
+    assert sug.improved and n1 < 0.6 * n0, sug.summary()
+    # the reported figures are the real IK's at the returned placement (not the proxy's)
+    again = check_reachability(model, sug.placement, traj.poses)
+    assert placement_measure(again)[0] == n1
+    # upright (mesh +y still up) and the object stands on or above the table
+    np.testing.assert_allclose(sug.placement.rotation @ [0, 1, 0], [0, 0, 1], atol=1e-9)
+    assert sug.placement.to_base(np.asarray(mesh.vertices))[:, 2].min() >= -1e-6
+
+
+def _unreachable_in_joint_file(path) -> int:
+    d = json.loads(Path(path).read_text())
+    pe, oe = np.asarray(d["position_error_mm"]), np.asarray(d["orientation_error_deg"])
+    margin = np.asarray(d["joint_limit_margin_rad"])
+    bad = set(np.flatnonzero((pe > 1.0) | (oe > 1.0) | (margin < -1e-9)).tolist())
+    return len(bad | {c[0] for c in d["collisions"]})
+
+
+def test_cli_placement_auto_default_and_exit_codes(tmp_path, capsys):
+    # --help documents the three exit codes
+    assert ik_main(["--help"]) == 0
+    help_text = capsys.readouterr().out
+    assert "exit codes:" in help_text
+    for line in ("0  every waypoint reachable", "1  files written", "2  bad input"):
+        assert line in help_text
+    assert "--placement" in help_text and "auto" in help_text
+    doc = (REPO / "docs" / "robot.md").read_text()
+    assert "Exit codes" in doc and "--placement auto" in doc
+    # the pot plan: "default" keeps the default placement, "auto" (the default) finds a better one
+    out_d, out_a = tmp_path / "default.json", tmp_path / "auto.json"
+    base = [str(POT_PLAN), "--mesh", str(POT_OBJ)]
+    assert ik_main([*base, "--placement", "default", "--out", str(out_d)]) == 1
+    capsys.readouterr()
+    rc = ik_main([*base, "--out", str(out_a), "--search-time", "8"])
+    text = capsys.readouterr().out
+    assert rc in (0, 1) and "placement search:" in text and "the search's (auto)" in text
+    n_default, n_auto = _unreachable_in_joint_file(out_d), _unreachable_in_joint_file(out_a)
+    assert n_auto < n_default, (n_auto, n_default)
+    assert rc == (0 if n_auto == 0 else 1)
+    pd = json.loads(out_d.read_text())["placement"]["T_base_object"]
+    pa = json.loads(out_a.read_text())["placement"]["T_base_object"]
+    assert not np.allclose(pd, pa)
+    # bad input: exit 2, one line, nothing written
+    for bad in (
+        ["--placement", "nowhere"],
+        ["--video", str(tmp_path / "v.mp4"), "--video-size", "12x7"],
+        ["--video", str(tmp_path / "v.avi")],
+        ["--search-time", "-1"],
+    ):
+        out = tmp_path / "never.json"
+        assert ik_main([*base, "--out", str(out), *bad]) == 2, bad
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("tsvec ik: error:"), err
+        assert not out.exists() and not (tmp_path / "v.mp4").exists()
+
+
+def _read_mp4(path):
+    import imageio_ffmpeg
+
+    reader = imageio_ffmpeg.read_frames(str(path))
+    meta = next(reader)
+    w, h = meta["size"]
+    frames = np.stack([np.frombuffer(f, np.uint8).reshape(h, w, 3) for f in reader])
+    return meta, frames
+
+
+def test_video_of_the_replay(tmp_path, model, pot, capsys):
+    from app.robot._video import VideoUnavailable, check_video_backend, render_replay
+
+    try:
+        backend = check_video_backend()
+    except VideoUnavailable as e:
+        pytest.skip(f"no offscreen video on this machine: {e}")
+    poses = _letter_poses(30)
+    pl = default_placement(pot.bounds, 1.0)
+    res = replay_ik(model, pl, poses)
+    path = tmp_path / "replay.mp4"
+    info = render_replay(res, model, pl, path, size=(320, 240), fps=10, speed=2.0)
+    assert info.backend == backend and path.stat().st_size > 10_000
+    meta, frames = _read_mp4(path)
+    assert meta["codec"] == "h264" and tuple(meta["size"]) == (320, 240)
+    assert len(frames) == info.frames == int(res.t[-1] / 2.0 * 10) + 1
+    # a real picture (not one flat colour) in which the arm moves
+    assert frames[0].std() > 20
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 0.5
+    # the CLI writes one too
+    traj = tmp_path / "traj.json"
+    _write_traj(traj, poses)
+    mesh = tmp_path / "pot.obj"
+    pot.export(mesh)
+    video = tmp_path / "cli.mp4"
+    args = [str(traj), "--mesh", str(mesh), "--out", str(tmp_path / "j.json"), "--video"]
+    assert ik_main([*args, str(video), "--video-size", "160x120", "--video-speed", "4"]) == 0
+    assert "wrote " + str(video) in capsys.readouterr().out
+    _, cli_frames = _read_mp4(video)
+    assert cli_frames.shape[1:] == (120, 160, 3) and len(cli_frames) > 3

@@ -279,3 +279,81 @@ def test_real_studio_builds_the_robot_tab(tmp_path):
     finally:
         s._robot_tab.close()
         s.close()
+
+
+def test_reports_replace_stale_text(env):
+    """Each job's report replaces the previous one (no suggestion text above later results)."""
+    studio, rt = env
+    rt.set_placement(0.95, 0.0, 0.45, 0.0)
+    _click(rt._suggest_btn)
+    _wait_idle(rt, 60)
+    assert rt._report_md.content.startswith("**Suggestion applied**"), rt._report_md.content
+    _click(rt._solve_btn)
+    _wait_idle(rt)
+    md = rt._report_md.content
+    assert "Solve IK" in md and "Suggestion" not in md
+    _click(rt._check_btn)
+    _wait_idle(rt)
+    md = rt._report_md.content
+    assert "Check reachability" in md and "Solve IK" not in md
+    rt.set_placement(0.6, 0.1, 0.45, 10.0)  # moving the object makes the report stale
+    assert rt._report_md.content.startswith("_Placement changed")
+    assert rt.report is None
+
+
+def test_suggestion_not_applied_when_not_better(env, monkeypatch):
+    """A search result that does not beat the current placement leaves the numbers alone."""
+    import app.robot.studio_tab as tabmod
+    from app.robot import PlacementSuggestion
+    from app.robot._reach import check_reachability as real_check
+
+    studio, rt = env
+    rt.set_placement(0.7, 0.0, 0.45, 0.0)
+    before = [float(h.value) for h in (rt._x, rt._y, rt._z, rt._yaw)]
+    worse_pl = rt.placement().moved((2.0, 0.0, 0.0))
+
+    def fake_search(model, poses, start, config=None, **kw):
+        start_rep = real_check(model, start, poses, config)
+        worse = real_check(model, worse_pl, poses, config, max_iters_per_waypoint=3)
+        assert len(worse.failing_waypoints) > len(start_rep.failing_waypoints)
+        # A search whose best candidate is worse than the start: improved=False. (The real one
+        # then returns the start; this one hands over the worse candidate to prove that the
+        # tab goes by ``improved`` and never applies it.)
+        return PlacementSuggestion(
+            worse_pl, worse, start_rep, False, False, np.array([2.0, 0, 0]), 0.0, 10, 3, 0.1
+        )
+
+    monkeypatch.setattr(tabmod, "suggest_placement", fake_search)
+    _click(rt._suggest_btn)
+    _wait_idle(rt, 60)
+    after = [float(h.value) for h in (rt._x, rt._y, rt._z, rt._yaw)]
+    assert after == before
+    md = rt._report_md.content
+    assert ("No better placement found" in md) or ("Already reachable" in md), md
+    assert "applied" not in md.split("\n")[0]
+    # the report shown is the current placement's, not the rejected candidate's
+    np.testing.assert_allclose(
+        rt.report.placement.T_base_object, rt.placement().T_base_object, atol=1e-9
+    )
+
+
+def test_suggestion_reuses_the_last_check(env, monkeypatch):
+    """A check at the same placement and settings is handed to the search as its start."""
+    import app.robot.studio_tab as tabmod
+
+    studio, rt = env
+    rt.set_placement(0.95, 0.0, 0.45, 0.0)
+    _click(rt._check_btn)
+    _wait_idle(rt)
+    checked = rt.report
+    seen = {}
+    real = tabmod.suggest_placement
+
+    def spy(*a, **kw):
+        seen["start_report"] = kw.get("start_report")
+        return real(*a, **kw)
+
+    monkeypatch.setattr(tabmod, "suggest_placement", spy)
+    _click(rt._suggest_btn)
+    _wait_idle(rt, 60)
+    assert seen["start_report"] is checked

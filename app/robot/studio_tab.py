@@ -938,8 +938,9 @@ class RobotTab:
             head += (
                 f"; {sug.tried} placements scored, {sug.verified} IK checks, {sug.seconds:.1f} s"
             )
-            self._show_report(sug.report, T, sug.placement, poses, "Suggest placement", head)
-            self.notify("Suggest placement", head.replace("**", ""), error=not sug.report.reachable)
+            shown, at = (sug.report, sug.placement) if sug.improved else (sug.start_report, pl)
+            self._show_report(shown, T, at, poses, "Suggest placement", head)
+            self.notify("Suggest placement", head.replace("**", ""), error=not shown.reachable)
             return sug
 
         return self._submit("Suggest placement", job)
