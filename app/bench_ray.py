@@ -2,13 +2,14 @@
 
 Needs the optional extra ``tsvec[cluster]`` (Ray core; no dashboard). Without an address a local
 Ray is started on this machine (``--ray-workers K`` CPUs, default all); with one
-(``auto``, ``HOST:6379`` or ``ray://HOST:10001``) the runs go to that cluster. Layout of the work
-(docs/benchmark_cluster.md has the how-to and the measured speed-up):
+(``auto`` or ``HOST:6379`` on a cluster node; ``ray://HOST:10001`` with ``ray[client]``) the runs
+go to that cluster. Layout of the work (docs/benchmark_cluster.md has the how-to and the
+measured speed-up):
 
 * **one preparation task per scene** (:func:`_prepare_task`): scene, basis and SDF
   (:func:`app.bench.prepare_bench_scene`, which uses the worker's disk cache,
   ``$TSVEC_CACHE_DIR`` or ``~/.cache/tsvec``), then one one-iteration plan per method, which fills
-  the persistent XLA cache (``--jax-cache``, default ``~/.cache/tsvec/jax`` on each worker)
+  the persistent XLA cache (``--jax-cache``, default ``jax/`` in each worker's cache folder)
   so that the runs load compiled programs instead of compiling them side by side. The prepared
   scene goes to the runs through Ray's **object store**: that needs no shared filesystem (a
   worker node fetches it once, the workers on a node share it in memory). A shared cache
@@ -65,7 +66,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         const="local",
         metavar="ADDRESS",
         help="run every (scene, method, seed) as a Ray task: without ADDRESS on a local Ray, "
-        "else on the cluster at ADDRESS (auto, HOST:6379 or ray://HOST:10001)",
+        "else on the cluster at ADDRESS (auto or HOST:6379; ray://HOST:10001 needs ray[client])",
     )
     g.add_argument(
         "--ray-workers",
@@ -395,7 +396,10 @@ def run_on_ray(
             prep_refs[scene] = prep_ref
             info_refs[info_ref] = scene
         pending: dict[Any, Key] = {}
-        for k in todo:
+        # Longest runs first (the profile's per-method estimate; stable, so scene order within a
+        # method): Ray starts ready tasks roughly in submission order, and a long run started
+        # last would leave the other workers idle at the end (list scheduling, LPT order).
+        for k in sorted(todo, key=lambda k: -float(profile.estimate_s.get(k[1], 30.0))):
             pending[run_remote.remote(prep_refs[k[0]], k, configs[k], tracker, jax_cache)] = k
 
         progress = RayProgress(todo, profile.estimate_s, slots, stream)
