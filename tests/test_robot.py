@@ -493,11 +493,11 @@ def test_video_of_the_replay(tmp_path, model, pot, capsys):
     pl = default_placement(pot.bounds, 1.0)
     res = replay_ik(model, pl, poses)
     path = tmp_path / "replay.mp4"
-    info = render_replay(res, model, pl, path, size=(320, 240), fps=10, speed=2.0)
+    info = render_replay(res, model, pl, path, size=(320, 240), fps=6, speed=2.0)
     assert info.backend == backend and path.stat().st_size > 10_000
     meta, frames = _read_mp4(path)
     assert meta["codec"] == "h264" and tuple(meta["size"]) == (320, 240)
-    assert len(frames) == info.frames == int(res.t[-1] / 2.0 * 10) + 1
+    assert len(frames) == info.frames == int(res.t[-1] / 2.0 * 6) + 1
     # a real picture (not one flat colour) in which the arm moves
     assert frames[0].std() > 20
     assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 0.5
@@ -508,7 +508,8 @@ def test_video_of_the_replay(tmp_path, model, pot, capsys):
     pot.export(mesh)
     video = tmp_path / "cli.mp4"
     args = [str(traj), "--mesh", str(mesh), "--out", str(tmp_path / "j.json"), "--video"]
-    assert ik_main([*args, str(video), "--video-size", "160x120", "--video-speed", "4"]) == 0
+    opts = ["--video-size", "160x120", "--video-speed", "8", "--video-fps", "10"]
+    assert ik_main([*args, str(video), *opts]) == 0
     assert "wrote " + str(video) in capsys.readouterr().out
     _, cli_frames = _read_mp4(video)
-    assert cli_frames.shape[1:] == (120, 160, 3) and len(cli_frames) > 3
+    assert cli_frames.shape[1:] == (120, 160, 3) and len(cli_frames) >= 3

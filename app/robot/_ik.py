@@ -216,6 +216,7 @@ def solve_ik(
     q_start: np.ndarray | None = None,
     object_pose: np.ndarray | None = None,
     stop_after_failures: int | None = None,
+    deadline: float | None = None,
     **overrides,
 ) -> IkResult:
     """Sequential IK for the pen tip along ``poses_base``.
@@ -234,6 +235,8 @@ def solve_ik(
         stop_after_failures: stop tracking once more than this many waypoints are not ok
             (a placement search drops a candidate that cannot win); the waypoints left hold
             the last joints with infinite errors, and no collision check runs.
+        deadline: a ``time.perf_counter()`` value: stop the same way once it has passed (a
+            time-boxed search discards such a result).
 
     Returns:
         :class:`IkResult`.
@@ -317,7 +320,8 @@ def solve_ik(
     n_bad = int(e_pos[0] > config.reach_tol_mm or e_ori[0] > config.reach_tol_deg)
     stopped = False
     for k in range(1, T):
-        if stop_after_failures is not None and n_bad > stop_after_failures:
+        over = deadline is not None and time.perf_counter() > deadline
+        if over or (stop_after_failures is not None and n_bad > stop_after_failures):
             q[k:], e_pos[k:], e_ori[k:] = q[k - 1], np.inf, np.inf
             stopped = True
             break

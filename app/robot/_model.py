@@ -183,6 +183,23 @@ def cluster_vertices(v: np.ndarray, f: np.ndarray, cell: float) -> tuple[np.ndar
     return nv, nf[ok][np.sort(keep)]
 
 
+_LIGHT_MESHES: dict[Path, tuple[np.ndarray, np.ndarray] | None] = {}
+
+
+def _lighter(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """The clustered copy of one visual mesh file, or None to keep the original."""
+    try:
+        tm = trimesh.load(path, force="mesh", process=False)
+    except Exception:  # an unreadable copy: keep MuJoCo's own loading of the file
+        return None
+    v, f = cluster_vertices(tm.vertices, tm.faces, RENDER_MESH_CELL)
+    if len(f) < 4 or len(f) > 0.9 * len(tm.faces):
+        return None
+    if abs(trimesh.Trimesh(v, f, process=False).volume) < 0.5 * abs(tm.volume):
+        return None
+    return v, f
+
+
 def _lighter_visual_meshes(spec: mujoco.MjSpec) -> None:
     """Replace the arm's visual meshes (127k triangles) by clustered copies (software OpenGL
     spends half a frame on them); a mesh that would lose its volume keeps the original."""
@@ -190,15 +207,12 @@ def _lighter_visual_meshes(spec: mujoco.MjSpec) -> None:
     for mesh in spec.meshes:
         if mesh.name not in visual or not mesh.file:
             continue
-        try:
-            tm = trimesh.load(ASSET_DIR / spec.meshdir / mesh.file, force="mesh", process=False)
-        except Exception:  # an unreadable copy: keep MuJoCo's own loading of the file
+        path = ASSET_DIR / spec.meshdir / mesh.file
+        if path not in _LIGHT_MESHES:
+            _LIGHT_MESHES[path] = _lighter(path)
+        if _LIGHT_MESHES[path] is None:
             continue
-        v, f = cluster_vertices(tm.vertices, tm.faces, RENDER_MESH_CELL)
-        if len(f) < 4 or len(f) > 0.9 * len(tm.faces):
-            continue
-        if abs(trimesh.Trimesh(v, f, process=False).volume) < 0.5 * abs(tm.volume):
-            continue
+        v, f = _LIGHT_MESHES[path]
         mesh.file = ""
         mesh.uservert = v.astype(np.float32).ravel().tolist()
         mesh.userface = f.astype(np.int32).ravel().tolist()

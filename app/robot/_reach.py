@@ -347,12 +347,18 @@ def suggest_placement(
     short = short[:max_verified]
     lap("proxy")
     # 4. real IK, every waypoint, in that order; then a local search around the best
-    per_check = 0.0
+    # The next check's cost, for the budget. Until a candidate is timed: the start's time per IK
+    # step × the steps of a first check (~2 per tracked waypoint, 30 per failing one, stopped
+    # after a quarter of the start's unreachable count).
+    res0 = start_report.result
+    per_step = float(res0.solve_time_s) / max(1, int(np.sum(res0.iterations)))
+    per_check = per_step * (2 * T + 30 * max(1, placement_measure(start_report)[0] // 4))
+    timed = False
 
     def verify(y: float, r: float, h: float, al: float, sc: float, limit: int) -> bool | None:
         """Real IK at one candidate, stopped after ``limit`` failing waypoints. Returns None
         when the time budget does not allow it, else whether the IK was stopped."""
-        nonlocal best_rep, best, per_check, verified
+        nonlocal best_rep, best, per_check, timed, verified
         if time.perf_counter() - t0 + per_check > time_budget_s:
             return None
         g1, c1 = cands(np.array([y]), np.array([r]), np.array([h]), al)
@@ -360,8 +366,11 @@ def suggest_placement(
             return False
         pl = _candidate(start, c0, g1[0], c1[0])
         t1 = time.perf_counter()
-        rep = check_reachability(model, pl, poses, cfg, stop_after_failures=limit)
-        per_check = max(per_check, time.perf_counter() - t1)
+        rep = check_reachability(
+            model, pl, poses, cfg, stop_after_failures=limit, deadline=t0 + time_budget_s
+        )
+        dt = time.perf_counter() - t1
+        per_check, timed = (max(per_check, dt) if timed else dt), True
         verified += 1
         stopped = bool(np.isinf(rep.worst_position_error_mm))
         checks.append(
