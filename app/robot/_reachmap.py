@@ -400,7 +400,7 @@ def proxy_scores(
             cand = np.repeat(np.arange(C), W * kept.shape[-1])[has]
             T = np.asarray(T_base_object, float)
             R = _quat_to_mat(T[:, :4])[cand]  # (n, 3, 3)
-            po = np.einsum("nji,npj->npi", R, pb - T[cand, None, 4:])  # R^T (p - t)
+            po = np.matmul(pb - T[cand, None, 4:], R)  # rows: R^T (p - t)
             good &= np.all(dist(po) >= radii[None], axis=1)
         ok_cfg[has] = good
     ok = ok_cfg.reshape(C, W, -1).any(-1)
