@@ -34,7 +34,9 @@ import dataclasses
 import logging
 import math
 import os
+import signal
 import socket
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -198,7 +200,15 @@ class _Tracker:
         self.state: dict[Key, dict[str, Any]] = {}
 
     def started(self, key: Key, where: str) -> None:
-        self.state[tuple(key)] = {"t0": time.time(), "where": where, "it": 0, "total": 0}
+        key = tuple(key)
+        attempts = self.state.get(key, {}).get("attempts", 0) + 1  # Ray's retry starts it again
+        self.state[key] = {
+            "t0": time.time(),
+            "where": where,
+            "it": 0,
+            "total": 0,
+            "attempts": attempts,
+        }
 
     def update(self, key: Key, it: int, total: int, V: float) -> None:
         s = self.state.get(tuple(key))
@@ -359,8 +369,13 @@ def run_on_ray(
     if not todo:
         return
     started_here = not ray.is_initialized()
+    # `kill DRIVER` (SIGTERM) must still shut down the local Ray it started (Python's default
+    # action skips `finally`, leaving Ray's agent processes behind); finished runs are on disk.
     if started_here:
         _init_ray(ray, address, workers)
+    previous = None
+    if threading.current_thread() is threading.main_thread():  # after ray.init: ours wins
+        previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         res = ray.cluster_resources()
         if gpus_per_run is None:
@@ -432,6 +447,13 @@ def run_on_ray(
                     run = ray.get(ref)
                 except ray.exceptions.RayError as e:
                     rec = failed_record(key, configs[key], _short(e), scene_info.get(key[0]))
+                    try:
+                        state = ray.get(tracker.snapshot.remote(), timeout=10.0).get(key, {})
+                    except ray.exceptions.RayError:
+                        state = {}
+                    # 0: it never started (its scene's preparation failed).
+                    rec["attempts"] = int(state.get("attempts", 0))
+                    rec["worker"] = state.get("where", "")
                     bench.write_run(out, bench.RunOutput(key, rec, {}, None))
                     progress.finish(key, 0.0, float("nan"), "failed")
                     progress.print(f"{key[0]} {key[1]} s{key[2]} failed: {rec['error']}")
@@ -446,6 +468,12 @@ def run_on_ray(
     finally:
         if started_here:
             ray.shutdown()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _exit_on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)
 
 
 def _short(e: BaseException) -> str:

@@ -128,6 +128,7 @@ def test_a_run_failing_on_the_worker_is_retried_then_reported(tmp_path, ray_sess
     assert recs["gn"]["status"] != "failed"
     assert recs["tsvec"]["status"] == "failed" and recs["tsvec"]["failed"] is True
     assert "iters=-1" in recs["tsvec"]["error"]
+    assert recs["tsvec"]["attempts"] == 2  # retried once, then reported
     assert not (tmp_path / "histories" / "pot__tsvec__s0.npz").exists()
     assert any("1 failed" in ln for ln in lines)
     md = bench.table_markdown(list(recs.values()))
