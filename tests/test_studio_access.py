@@ -172,6 +172,70 @@ def test_healthz_fails_when_the_worker_is_wedged(studio):
     assert _request(studio.port, "/healthz")[0] == 200
 
 
+@pytest.mark.browser
+def test_real_browser_token_cookie_and_cross_origin_page(studio, tmp_path):
+    """Chromium: the printed address (token in the URL) opens the studio and its websocket
+    works from the cookie; a page served from another localhost port (issue 14: it read 553 KB
+    of session state) cannot open the studio's websocket, although the browser would send the
+    cookie (same site), because its Origin is foreign."""
+    import http.server
+    import os
+
+    import viser
+    from playwright.sync_api import sync_playwright
+
+    chromium = os.environ.get("TSVEC_CHROMIUM", "/usr/bin/chromium")
+    evil_html = f"""<html><body><script>
+      window.result = {{opened: false, bytes: 0, closed: false}};
+      const ws = new WebSocket("ws://127.0.0.1:{studio.port}", ["viser-v{viser.__version__}"]);
+      ws.binaryType = "arraybuffer";
+      ws.onopen = () => {{ window.result.opened = true; }};
+      ws.onmessage = (e) => {{ window.result.bytes += e.data.byteLength || 0; }};
+      ws.onerror = () => {{ window.result.closed = true; }};
+      ws.onclose = () => {{ window.result.closed = true; }};
+    </script></body></html>"""
+    (tmp_path / "index.html").write_text(evil_html)
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def __init__(self, *a, **k):
+            super().__init__(*a, directory=str(tmp_path), **k)
+
+        def log_message(self, *a):
+            pass
+
+    evil = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
+    threading.Thread(target=evil.serve_forever, daemon=True).start()
+    args = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+    ]
+    try:
+        with sync_playwright() as p:
+            ctx = p.chromium.launch_persistent_context(
+                str(tmp_path / "profile"), executable_path=chromium, headless=True, args=args
+            )
+            page = ctx.new_page()
+            page.goto(studio.access_url)
+            assert "token" not in page.url  # redirected without it
+            page.get_by_role("button", name="Load scene").wait_for(timeout=60_000)
+            cookies = {c["name"]: c for c in ctx.cookies()}
+            assert cookies[studio.access.cookie_name]["httpOnly"]
+            other = ctx.new_page()
+            other.goto(f"http://127.0.0.1:{evil.server_address[1]}/index.html")
+            other.wait_for_function("() => window.result && window.result.closed", timeout=20_000)
+            result = other.evaluate("() => window.result")
+            assert result == {"opened": False, "bytes": 0, "closed": True}, result
+            ctx.close()
+    finally:
+        evil.shutdown()
+
+
 def test_healthz_fails_when_the_websocket_state_cannot_be_sent(studio):
     """What issue 14 saw: one unencodable value in viser's state closes every websocket while
     ``GET /`` stays 200. /healthz must see it (this poisons the studio: keep it last)."""
