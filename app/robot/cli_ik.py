@@ -40,7 +40,8 @@ exit codes:
   0  every waypoint reachable (errors <= 1 mm / 1 deg, joint limits, no collision)
   1  files written, but the trajectory is not reachable at the placement used
   2  bad input, or the video cannot be made (no OpenGL backend / encoder): one line on
-     stderr, nothing written
+     stderr, nothing written (both are checked before the IK; should encoding fail later,
+     the joint files stay and the partial video is removed)
 """
 
 
@@ -186,10 +187,15 @@ def run_ik(args: argparse.Namespace) -> int:
     if args.video:
         from ._video import render_replay
 
-        info = render_replay(
-            result, model, placement, args.video, size=args.video_size, fps=args.video_fps,
-            speed=args.video_speed,
-        )  # fmt: skip
+        try:
+            info = render_replay(
+                result, model, placement, args.video, size=args.video_size,
+                fps=args.video_fps, speed=args.video_speed,
+            )  # fmt: skip
+        except (OSError, RuntimeError, ValueError) as e:  # encoder or GL failure mid-way
+            Path(args.video).unlink(missing_ok=True)
+            msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise TsvecInputError(f"--video {args.video}: not written ({msg})") from None
         print(
             f"wrote {args.video} ({info.frames} frames, {info.width}x{info.height}, "
             f"{info.duration_s:.1f} s at {info.fps:g} fps, {info.backend}, {info.seconds:.0f} s)"
