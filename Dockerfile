@@ -24,6 +24,8 @@ RUN bash scripts/install.sh --system-only --image
 # Then the project itself, with the IPOPT baseline and the MP4 encoder of `tsvec ik --video`.
 # GPU variant (see docs/deploy.md):
 #   docker build --build-arg TSVEC_EXTRAS=ipopt,video,gpu -t tsvec:gpu .
+# Ray worker image for `tsvec bench --ray` (see docs/benchmark_cluster.md):
+#   docker build --build-arg TSVEC_EXTRAS=ipopt,video,cluster -t tsvec:cluster .
 ARG TSVEC_EXTRAS=ipopt,video
 COPY . .
 RUN bash scripts/install.sh --python-only --image --extras "${TSVEC_EXTRAS}"

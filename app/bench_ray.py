@@ -45,9 +45,7 @@ import numpy as np
 
 from app import bench
 
-INSTALL_HINT = (
-    "--ray needs Ray: pip install 'tsvec[cluster]' (or scripts/install.sh --extras ipopt,cluster)"
-)
+INSTALL_HINT = "--ray needs Ray, the optional extra tsvec[cluster]: pip install 'tsvec[cluster]'"
 
 #: Environment of every Ray worker process (a cluster's workers do not inherit the driver's).
 WORKER_ENV = {
@@ -330,6 +328,8 @@ def failed_record(key: Key, cfg, error: str, scene_info: dict[str, Any] | None) 
 
 
 def _init_ray(ray, address: str | None, workers: int | None) -> None:
+    # A benchmark run reports nothing to Ray's usage-statistics server (and CI has no network).
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     kw: dict[str, Any] = dict(
         runtime_env={"env_vars": WORKER_ENV},
         log_to_driver=False,  # worker logs stay in Ray's session folder; the status line is ours
