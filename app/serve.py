@@ -308,10 +308,12 @@ def serve_main(argv: list[str] | None = None) -> int:
     if banner.getvalue().strip():
         log.debug("viser banner: %s", " ".join(banner.getvalue().split()))
     if log_format == "text":
-        print(
-            f"tsvec studio running at {studio.access_url}  (data: {data_dir}; Ctrl+C stops)",
-            flush=True,
+        # One write: print() writes the text and its newline separately, and the worker's
+        # first log line (already running) could land between the two.
+        sys.stdout.write(
+            f"tsvec studio running at {studio.access_url}  (data: {data_dir}; Ctrl+C stops)\n"
         )
+        sys.stdout.flush()
     log.info(
         "listening",
         extra={

@@ -206,6 +206,8 @@ class Studio:
         self._live: LiveSnapshot | None = None
         self._live_seq = 0
         self._drawn_seq = 0
+        # The snapshot on screen: the status line and the live panel show the same one.
+        self._drawn_snap: LiveSnapshot | None = None
         self.draw_count = 0  # live particle redraws sent to the browsers (tests read it)
         self._job_status: dict[str, JobEvent] = {}
         self._job_seen: dict[str, float] = {}  # when the last event of each slot arrived
@@ -232,6 +234,9 @@ class Studio:
         # the worker and the pump: one lock, so that no thread replaces a node another is still
         # configuring ("Cannot assign to 'visible' on a removed IcosphereHandle").
         self._scene_lock = threading.RLock()
+        # Paint callbacks run concurrently in viser's pool: reading the ROI count and showing it
+        # happen under one lock, so a slower callback never shows an older count last.
+        self._roi_md_lock = threading.Lock()
         self._drop_stalled_uploads: Callable[[], None] = lambda: None
         self._uploads: list[SceneSource] = []  # uploaded meshes in the scene menu
         with gated_serve(self._http_gate) as installed:
@@ -466,11 +471,15 @@ class Studio:
                 title="V against iteration",
                 scales={"x": {"time": False}, "y": {"distr": 3}},
                 aspect=1.6,
+                # viser's default top padding is 0, which cuts the top tick label in half.
+                padding=(14, 24, 0, 0),
             )
             self._show_particles = gui.add_checkbox("Show particles", True)
 
-        # ---- Results ----------------------------------------------------------------------
-        with tabs.add_tab("Results", viser.Icon.CHART_BAR):
+        # ---- Runs (results) ----------------------------------------------------------------
+        # Short tab labels: Scene · Paint · Plan · Runs · Robot fit one row of the "large"
+        # panel (384 px; "Results" pushed Robot onto a second row, tests/test_browser.py).
+        with tabs.add_tab("Runs", viser.Icon.CHART_BAR):
             self._run_dd = gui.add_dropdown("Run", ("(no runs yet)",))
             self._color_dd = gui.add_dropdown(
                 "Point colors", ("ROI", "Coverage", "Coverage − target"), initial_value="ROI"
@@ -985,9 +994,12 @@ class Studio:
         if editor is None:
             self._roi_md.content = ""
             return
-        n, P = editor.n_painted, len(editor.roi)
-        hint = "" if n else " — **paint the surface before planning**"
-        self._roi_md.content = f"ROI: **{n}** of {P} points ({100 * n / P:.1f} %){hint}"
+        with self._roi_md_lock:
+            n, P = editor.n_painted, len(editor.roi)
+            hint = "" if n else " — **paint the surface before planning**"
+            text = f"ROI: **{n}** of {P} points ({100 * n / P:.1f} %){hint}"
+            if self._roi_md.content != text:
+                self._roi_md.content = text
 
     def _on_roi_import(self, event) -> None:
         f = self._roi_upload.value
@@ -1200,6 +1212,12 @@ class Studio:
                     self._cancel_btn.disabled = True
                 if ev.kind == "cancelled" and ev.payload is None:
                     self._live_md.content = "_Cancelled._"
+                if ev.payload is None:  # nothing to show: no live drawing stays behind
+                    with self._lock:
+                        if self._live is not None and self._live.job_id == ev.job_id:
+                            self._live = None
+                    with self._scene_lock:
+                        self.server.scene.remove_by_name("/plan")
         elif ev.slot == "warmup":
             if ev.kind == "done" and ev.payload:
                 self._warm_key, self._warm_seconds = ev.payload
@@ -1226,6 +1244,16 @@ class Studio:
         if cur is not None:
             ev = jobs.get(cur[1])
             msg = ev.message if ev is not None and ev.job_id == cur[0] and ev.message else cur[2]
+            with self._lock:
+                snap = self._drawn_snap
+            if cur[1] == "plan" and snap is not None and snap.job_id == cur[0]:
+                # The snapshot the live panel shows (the worker's newest message may be one
+                # chunk ahead of it): both lines give the same iteration and best V.
+                msg = (
+                    f"{cur[2]}: iteration {snap.iteration}/{snap.total}, "
+                    f"best V = {self._best_v(snap):.5g}"
+                    + (" (polishing)" if snap.phase == "polish" else "")
+                )
             el = 0.0
             if ev is not None and ev.job_id == cur[0]:
                 el = ev.elapsed + time.monotonic() - seen.get(cur[1], time.monotonic())
@@ -1265,9 +1293,15 @@ class Studio:
             if snap is None or (seq == self._drawn_seq and not force):
                 return
             self._drawn_seq = seq
+            new_job = self._drawn_snap is None or self._drawn_snap.job_id != snap.job_id
+            self._drawn_snap = snap
         scene = self.server.scene
         poses = self._lifted(np.asarray(snap.poses))
         with self.server.atomic():
+            if new_job:
+                # A new plan is drawing: the previous run's path (e.g. a cancelled one, drawn
+                # in the same orange) must not stay over it; it comes back when selected.
+                scene.remove_by_name("/result")
             if self._show_particles.value:
                 scene.add_line_segments(
                     "/plan/particles",
@@ -1310,6 +1344,7 @@ class Studio:
             x = h[:, 0] if len(h) > 1 else np.array([h[0, 0], h[0, 0] + 1])
             y = h[:, 1] if len(h) > 1 else np.array([h[0, 1], h[0, 1]])
             self._vplot.data = (x.astype(np.float64), np.maximum(y, 1e-12).astype(np.float64))
+        self._update_status()  # the status line's V from this same snapshot
 
     @staticmethod
     def _best_v(snap) -> float:
