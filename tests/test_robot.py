@@ -447,8 +447,10 @@ def test_cli_placement_auto_default_and_exit_codes(tmp_path, capsys):
     # the pot plan: "default" keeps the default placement, "auto" (the default) finds a better one
     out_d, out_a = tmp_path / "default.json", tmp_path / "auto.json"
     base = [str(POT_PLAN), "--mesh", str(POT_OBJ)]
-    assert ik_main([*base, "--placement", "default", "--out", str(out_d)]) == 1
-    capsys.readouterr()
+    # (a built-in mesh by name: the same pot)
+    by_name = [str(POT_PLAN), "--mesh", "builtin:pot", "--placement", "default"]
+    assert ik_main([*by_name, "--out", str(out_d)]) == 1
+    assert "built-in mesh" in capsys.readouterr().out
     rc = ik_main([*base, "--out", str(out_a), "--search-time", "8"])
     text = capsys.readouterr().out
     assert rc in (0, 1) and "placement search:" in text and "the search's (auto)" in text
@@ -464,6 +466,7 @@ def test_cli_placement_auto_default_and_exit_codes(tmp_path, capsys):
         ["--video", str(tmp_path / "v.mp4"), "--video-size", "12x7"],
         ["--video", str(tmp_path / "v.avi")],
         ["--search-time", "-1"],
+        ["--mesh", "no_such_mesh"],
     ):
         out = tmp_path / "never.json"
         assert ik_main([*base, "--out", str(out), *bad]) == 2, bad

@@ -55,7 +55,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("trajectory", help="tsvec-trajectory JSON (poses in the mesh frame)")
     p.add_argument("--out", required=True, help="joint trajectory JSON to write")
     p.add_argument("--csv", help="also write the joint trajectory as CSV")
-    p.add_argument("--mesh", help="the object mesh (collision check, size, default placement)")
+    p.add_argument(
+        "--mesh",
+        help="the object mesh (collision check, size, default placement): a file, or a "
+        "built-in mesh's name (pot, builtin:pot)",
+    )
     p.add_argument(
         "--placement",
         default="auto",
@@ -90,11 +94,29 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _load_mesh(path: str):
+def _resolve_mesh(spec: str) -> str:
+    """``--mesh``: a file, or a built-in mesh by name (``pot`` or ``builtin:pot``) when no such
+    file exists; the error lists the built-ins."""
+    is_builtin = spec.lower().startswith("builtin:")
+    if not is_builtin and Path(spec).is_file():
+        return spec
+    from app.scenes import builtin_meshes
+    from static_meshes import MESH_DIR
+
+    name = spec.split(":", 1)[1].strip() if is_builtin else spec
+    meshes = builtin_meshes()
+    if name in meshes and (MESH_DIR / meshes[name]["file"]).is_file():
+        path = MESH_DIR / meshes[name]["file"]
+        print(f"--mesh {spec}: built-in mesh {path}")
+        return str(path)
+    known = ", ".join(sorted(meshes)) or "none"
+    raise TsvecInputError(f"--mesh: no file {spec} and no built-in mesh of that name ({known})")
+
+
+def _load_mesh(spec: str):
     import trimesh
 
-    if not Path(path).is_file():
-        raise TsvecInputError(f"--mesh: file not found: {path}")
+    path = _resolve_mesh(spec)
     try:
         mesh = trimesh.load(path, force="mesh")
     except Exception as e:  # trimesh raises many types on bad files
