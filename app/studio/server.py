@@ -88,6 +88,7 @@ UP_AXES = ("+y", "+z", "+x", "-y", "-z", "-x")
 TRAJECTORY_FORMATS = ("json", "csv", "npz")
 MAX_UPLOADS_LISTED = 20  # uploaded meshes kept in the scene list (and in uploads/)
 MIN_SIZE, MAX_SIZE = 1e-9, 1e6  # "Longest side" in the scene's units (1e6 m = 1000 km)
+PRESET_LABELS = {"fast": "Fast (CPU)", "paper": "Paper settings"}  # app.defaults.PRESETS
 
 
 _ABS_PATH = re.compile(r"(?<![\w.:/~])~?/(?:[^\s/'\"`()]+/)+([^\s/'\"`()]*)")
@@ -432,7 +433,8 @@ class Studio:
         w0 = Weights()
         with tabs.add_tab("Plan", viser.Icon.ROUTE):
             self._method_dd = gui.add_dropdown("Method", self._methods, initial_value="tsvec")
-            self._preset = gui.add_button_group("Preset", ("Fast (CPU)", "Paper settings"))
+            self._preset = gui.add_button_group("Preset", tuple(PRESET_LABELS.values()))
+            self._preset_md = gui.add_markdown("")
             self._n_particles = gui.add_number("Particles", 8, min=1, max=512, step=1)
             self._iters = gui.add_number("Iterations", 100, min=1, max=100_000, step=10)
             self._steps = gui.add_number("Steps T", defaults.steps(), min=3, max=2000, step=10)
@@ -529,22 +531,75 @@ class Studio:
                 fields[k].value = v
             elif k in self._w:
                 self._w[k].value = v
+        self._update_preset_md()
 
-    def _apply_preset(self, which: str) -> None:
-        method = self._method_dd.value
-        cfg = defaults.plan_config(method, which)
-        for name, handle in (
+    def _preset_fields(self) -> tuple[tuple[str, Any], ...]:
+        """The Plan tab's fields that a preset sets: ``(PlanConfig name, handle)``."""
+        return (
             ("n_particles", self._n_particles),
             ("iters", self._iters),
+            ("steps", self._steps),
             ("kernel_length", self._kernel),
             ("step", self._step),
             ("init_noise", self._init_noise),
             ("report_every", self._report_every),
             ("seed", self._seed),
-        ):
-            if hasattr(cfg, name):
-                handle.value = getattr(cfg, name)
-        self._steps.value = defaults.steps(which)  # the same T as `tsvec plan --preset`
+        )
+
+    def _apply_preset(self, which: str) -> bool:
+        """Fill the preset's fields for the current method; returns whether any value changed.
+
+        The preset line under the buttons then names the preset until a value is edited."""
+        method = self._method_dd.value
+        cfg = defaults.plan_config(method, which)
+        want = {name: getattr(cfg, name) for name, _ in self._preset_fields() if hasattr(cfg, name)}
+        want["steps"] = defaults.steps(which)  # the same T as `tsvec plan --preset`
+        changed = False
+        self._preset_state = (which, str(method), want)
+        self._applying_preset = True  # one preset line at the end, not one per field
+        try:
+            for name, handle in self._preset_fields():
+                if name in want and not _same_value(handle.value, want[name]):
+                    handle.value = want[name]
+                    changed = True
+        finally:
+            self._applying_preset = False
+        self._update_preset_md()
+        return changed
+
+    def _update_preset_md(self) -> None:
+        """The preset line: the preset's name while the fields hold its values, else "custom"."""
+        if getattr(self, "_applying_preset", False) or not hasattr(self, "_preset_state"):
+            return
+        which, method, want = self._preset_state
+        label = PRESET_LABELS[which]
+        edited = [
+            str(handle.label)
+            for name, handle in self._preset_fields()
+            if name in want and not _same_value(handle.value, want[name])
+        ]
+        if method != str(self._method_dd.value):
+            edited.insert(0, "Method")
+        if not edited:
+            n = want.get("n_particles", "–")
+            text = (
+                f"Preset: **{label}** for {method} — {n} particle{'' if n == 1 else 's'} · "
+                f"{want.get('iters', '–')} iterations · T = {want['steps']}"
+            )
+        else:
+            more = f" and {len(edited) - 3} more" if len(edited) > 3 else ""
+            text = f"Preset: **custom** ({label} with {', '.join(edited[:3])}{more} edited)"
+        if self._preset_md.content != text:
+            self._preset_md.content = text
+
+    def _on_preset(self, event) -> None:
+        which = next(k for k, v in PRESET_LABELS.items() if v == self._preset.value)
+        if not self._apply_preset(which):
+            self.notify(
+                "Preset",
+                f"The {PRESET_LABELS[which]} values for {self._method_dd.value} are already set.",
+                client=getattr(event, "client", None),
+            )
 
     # ================================================================== callbacks =============
     def _wire_callbacks(self) -> None:
@@ -561,12 +616,13 @@ class Studio:
         self._edit_group.on_click(g("Edit ROI")(self._on_edit))
         self._roi_upload.on_upload(g("Import ROI")(self._on_roi_import))
         self._roi_export.on_click(g("Export ROI")(self._on_roi_export))
-        self._method_dd.on_update(g("Method")(lambda e: self._apply_preset("fast")))
-        self._preset.on_click(
-            g("Preset")(
-                lambda e: self._apply_preset("paper" if "Paper" in self._preset.value else "fast")
-            )
+        # A new method gets the values of the preset chosen last (the default one at start).
+        self._method_dd.on_update(
+            g("Method")(lambda e: self._apply_preset(getattr(self, "_preset_state", ("fast",))[0]))
         )
+        self._preset.on_click(g("Preset")(self._on_preset))
+        for _, h in self._preset_fields():
+            h.on_update(g("Plan")(lambda e: self._update_preset_md()))
         self._plan_btn.on_click(g("Plan")(self._on_plan))
         self._cancel_btn.on_click(g("Cancel")(self._on_cancel))
         self._show_particles.on_update(g("View")(lambda e: self._redraw_live(force=True)))
@@ -2105,6 +2161,14 @@ def _check_declared_counts(path: Path, what: str) -> None:
 
 def _opt(a):
     return None if a is None else np.asarray(a)
+
+
+def _same_value(a: Any, b: Any) -> bool:
+    """A widget value equals a preset value (floats up to rounding in the browser)."""
+    try:
+        return bool(np.isclose(float(a), float(b), rtol=1e-9, atol=0.0))
+    except (TypeError, ValueError):
+        return a == b
 
 
 def _up_vector(name: str) -> np.ndarray:
