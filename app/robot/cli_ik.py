@@ -209,6 +209,8 @@ def run_ik(args: argparse.Namespace) -> int:
     if args.video:
         from ._video import render_replay
 
+        n = int(result.t[-1] / args.video_speed * args.video_fps) + 1
+        print(f"rendering {args.video}: {n} frames (software OpenGL: about 0.1-0.3 s each)...")
         try:
             info = render_replay(
                 result, model, placement, args.video, size=args.video_size,
