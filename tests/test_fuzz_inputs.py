@@ -492,6 +492,51 @@ def test_bad_gui_values_via_websocket(studio):
         bystander.close()
 
 
+def test_bad_scene_clicks_via_websocket(studio):
+    """Rays with NaN, inf, zero or huge components and malformed pointer messages: nothing is
+    painted or raised, a malformed message closes at most its sender's connection."""
+    import time
+
+    from _viser_ws import ViserWsClient
+
+    nan, inf = float("nan"), float("inf")
+    rays = [
+        ((nan, 0, 0), (0, 0, 1)),
+        ((0, 0, 3), (0, 0, 0)),
+        ((1e308,) * 3, (-1, -1, -1)),
+        ((0, 0, 3), (inf, 0, -1)),
+        ((0, 0, 3), (1e-320, 0, 0)),
+        ((0, 0, 3), (nan,) * 3),
+    ]
+    bystander = ViserWsClient(studio.port)
+    sender = ViserWsClient(studio.port)
+    try:
+        bystander.uuid("Plan")
+        sender.uuid("Plan")
+        before = np.asarray(studio.editor.roi).copy()
+        n0 = len(sender.notifications)
+        for o, d in rays:
+            sender.click_scene(o, d)
+            sender.click_scene(o, d, modifier="cmd/ctrl")
+        time.sleep(1.5)
+        np.testing.assert_array_equal(studio.editor.roi, before)
+        assert not [n for n in sender.notifications[n0:] if "Error" in str(n)]
+        # Malformed: strings for the ray, a missing field (viser cannot decode it).
+        sender._send({"type": "ScenePointerMessage", "event_type": "click",
+                      "ray_origin": ["a", "b", "c"], "ray_direction": [0, 0, 1],
+                      "screen_pos": [[0.5, 0.5]], "modifier": None})  # fmt: skip
+        sender._send({"type": "ScenePointerMessage", "event_type": "click"})
+        time.sleep(1.0)
+        assert bystander.error is None, bystander.error
+        newcomer = ViserWsClient(studio.port)
+        newcomer.uuid("Plan")
+        newcomer.close()
+        assert studio.worker.alive
+    finally:
+        sender.close()
+        bystander.close()
+
+
 def test_validate_request_never_raises_type_errors(studio):
     """Values that bypass the GUI (a script calling submit_plan) still get a clean message."""
     base = studio.plan_request()
