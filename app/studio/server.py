@@ -71,6 +71,7 @@ from .jobs import (
 from .painting import ROI_THRESHOLD, CameraView, RoiEditor, SurfacePicker
 from .parse_child import PARSED_SUFFIX, load_parsed, parse_in_child, parsed_path
 from .results import ResultStore, restore_run, run_files, write_atomic
+from .tabs import ActiveTabs
 from .viser_hooks import (
     gated_serve,
     gui_input_handle,
@@ -201,6 +202,7 @@ class Studio:
         self._generation = 0
         self.prepared: PreparedScene | None = None
         self.picker: SurfacePicker | None = None
+        self._roi_patch: draw.RoiPatch | None = None  # the ROI drawn as a solid patch
         self.editor: RoiEditor | None = None
         self.runs: list[RunRecord] = []
         self.selected_run: RunRecord | None = None
@@ -258,6 +260,7 @@ class Studio:
         install_gui_gate(self.server, self._accept_gui_update)
         self._register_pointer()
         self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(lambda c: self._tabs.forget(c.client_id))
         self._limit_uploads()
         self._restore_uploads()
         self._restore_results()
@@ -508,6 +511,10 @@ class Studio:
                     log.error("robot tab failed:\n%s", traceback.format_exc())
                     why = scrub_paths(describe_exception(e))
                     gui.add_markdown(f"Robot tab unavailable: {why}")
+        # Each browser reports its selected tab: the brush belongs to the Paint tab.
+        labels = ("Scene", "Paint", "Plan", "Runs") + (("Robot",) if add_robot_tab else ())
+        self._tabs = ActiveTabs(self.server, labels, self._on_tab_change)
+        self._cursor: tuple[np.ndarray, float] | None = None  # last brush position, radius
 
         self._apply_plan_defaults(self.options.plan_defaults)
         self._wire_callbacks()
@@ -647,6 +654,10 @@ class Studio:
             self._place_camera(client)
         except Exception:
             log.exception("placing the camera of a new client")
+        try:
+            self._tabs.attach(client)
+        except Exception:  # without it the brush shows on every tab, as it used to
+            log.exception("tab reporting of a new client")
 
     # ================================================================== scenes ================
     def refresh_sources(self) -> None:
@@ -831,6 +842,14 @@ class Studio:
             self.picker = SurfacePicker(
                 np.asarray(sc.points), _opt(sc.normals), getattr(sc, "mesh", None)
             )
+            self._roi_patch = None
+            if self.picker.mesh is not None:
+                try:
+                    self._roi_patch = draw.RoiPatch(
+                        self.picker.mesh, self.picker.points, self.picker.surface_spacing
+                    )
+                except Exception:  # drawing aid only: the painted points still show the ROI
+                    log.exception("ROI patch of %s", sc.name)
             # A mesh starts unpainted (the core's default ROI is "everything"); a benchmark
             # scene or colored cloud starts from the ROI stored in its file.
             roi0 = np.asarray(sc.roi, dtype=np.float32) if prepared.roi_from_file else None
@@ -961,11 +980,12 @@ class Studio:
         return r
 
     def _default_radius(self) -> float:
-        """A brush that covers a few dozen points: six point spacings, in [0.02, 0.15]."""
+        """A brush that paints a solid spot of ~80 points (painting.BRUSH_SPACINGS surface
+        spacings), within the object-units slider's range."""
         with self._lock:
             picker = self.picker
-        sp = picker.spacing if picker is not None else 0.01
-        return float(np.clip(round(6.0 * sp, 3), 0.02, 0.15))
+        r = picker.default_brush_radius() if picker is not None else 0.05
+        return float(np.clip(round(r, 3), 0.005, 0.3))
 
     def _update_radius_slider(self) -> None:
         with self._lock:
@@ -993,23 +1013,38 @@ class Studio:
             picker, editor = self.picker, self.editor
         if picker is None or editor is None:
             raise TsvecInputError("no scene to paint yet: wait for the scene to load")
-        hit = picker.pick(np.asarray(origin), np.asarray(direction))
+        o = np.asarray(origin, dtype=np.float64).reshape(-1)
+        d = np.asarray(direction, dtype=np.float64).reshape(-1)
+        if (o.shape != (3,) or d.shape != (3,) or not np.all(np.isfinite(o))
+                or not np.all(np.isfinite(d)) or np.abs(o).max() > 1e6
+                or float(np.linalg.norm(d)) < 1e-12):  # fmt: skip
+            return 0  # not a camera ray (a browser never sends these): nothing is hit
+        hit = picker.pick(o, d)
         if hit is None:
             return 0
-        mask = picker.brush(hit, self._radius_object())
+        radius = self._radius_object()
+        mask = picker.brush(hit, radius)
         editor.apply(mask, erase=erase)
-        self._draw_cursor(hit)
+        self._draw_cursor(hit.point, radius)
         self._roi_changed()
         return int(mask.sum())
 
+    def _paints_here(self, event) -> bool:
+        """Clicks and rectangles paint only in a browser that shows the Paint tab (or has not
+        said which tab it shows); elsewhere a click is just a click."""
+        client = getattr(event, "client", None)
+        return self._tabs.shows(getattr(client, "client_id", None), "Paint")
+
     def _on_click(self, event, erase: bool | None) -> None:
-        if not self._click_paints.value:
+        if not self._click_paints.value or not self._paints_here(event):
             return
         if erase is None:
             erase = self._paint_mode.value == "Erase"
         self.paint_ray(event.ray_origin, event.ray_direction, erase=erase)
 
     def _on_rect(self, event) -> None:
+        if not self._paints_here(event):
+            return
         with self._lock:
             picker, editor = self.picker, self.editor
         if picker is None or editor is None:
@@ -1420,8 +1455,11 @@ class Studio:
 
     @_scene_serialized
     def _clear_plan_nodes(self) -> None:
-        for name in ("/plan/particles", "/plan/best", "/result", "/paint/cursor"):
+        for name in ("/plan/particles", "/plan/best", "/result"):
             self.server.scene.remove_by_name(name)
+        self._cursor = None
+        for c in list(self.server.get_clients().values()):
+            c.scene.remove_by_name("/paint/cursor")
 
     @_scene_serialized
     def _draw_scene_geometry(self) -> None:
@@ -1463,30 +1501,82 @@ class Studio:
         if p is None:
             return
         scene = self.server.scene
+        self._draw_roi_patch(p)
         if not self._show_points.value:
             scene.remove_by_name("/scene/points")
             return
         pts = np.asarray(p.scene.points, dtype=np.float32)
         n = _opt(p.scene.normals)
-        if n is not None:  # lift the points off the mesh so that they are not hidden by it
-            pts = pts + 0.002 * np.asarray(n, dtype=np.float32)
+        size = float(self._point_size.value)
+        if n is not None:  # lift the dots off the mesh by their radius, so none is half hidden
+            pts = pts + max(0.002, 0.5 * size) * np.asarray(n, dtype=np.float32)
         scene.add_point_cloud(
             "/scene/points",
             points=pts,
             colors=self._point_colors(),
-            point_size=float(self._point_size.value),
+            point_size=size,
+            point_shape="circle",
+        )
+
+    def _draw_roi_patch(self, p: PreparedScene) -> None:
+        """The painted region as a solid green patch (ROI colors only): the mesh faces under
+        it, or without a mesh (or with it hidden) painted dots large enough to overlap."""
+        with self._lock:
+            editor, patch, picker = self.editor, self._roi_patch, self.picker
+            run = self.selected_run
+        scene = self.server.scene
+        heat = run is not None and run.generation == p.generation and self._color_dd.value != "ROI"
+        painted = None if editor is None else np.asarray(editor.roi) > ROI_THRESHOLD
+        if heat or painted is None or picker is None or not painted.any():
+            scene.remove_by_name("/scene/roi")
+            return
+        if patch is not None and self._show_mesh.value:
+            v, f = patch.geometry(editor.roi, ROI_THRESHOLD)
+            if len(f):
+                scene.add_mesh_simple(
+                    "/scene/roi",
+                    vertices=v,
+                    faces=f,
+                    color=tuple(int(c) for c in draw.ROI_RGB),
+                    side="double",
+                )
+                return
+        size = 1.5 * picker.surface_spacing  # neighbouring dots overlap
+        pts = picker.points[painted]
+        if picker.normals is not None:
+            pts = pts + 0.5 * size * picker.normals[painted]
+        scene.add_point_cloud(
+            "/scene/roi",
+            points=pts.astype(np.float32),
+            colors=draw.roi_colors(np.asarray(editor.roi)[painted]),
+            point_size=size,
             point_shape="circle",
         )
 
     @_scene_serialized
-    def _draw_cursor(self, hit) -> None:
-        self.server.scene.add_icosphere(
-            "/paint/cursor",
-            radius=float(self._radius_object()),
-            color=(255, 220, 0),
-            opacity=0.25,
-            position=tuple(np.asarray(hit.point, dtype=np.float64)),
-        )
+    def _draw_cursor(self, point: np.ndarray, radius: float, clients=None) -> None:
+        """The brush sphere at the last painted spot, in the browsers that show the Paint tab
+        (per-browser nodes: another browser on another tab does not see it)."""
+        self._cursor = (np.asarray(point, dtype=np.float64).copy(), float(radius))
+        for c in clients if clients is not None else list(self.server.get_clients().values()):
+            if not self._tabs.shows(c.client_id, "Paint"):
+                continue
+            c.scene.add_icosphere(
+                "/paint/cursor",
+                radius=float(radius),
+                color=(255, 220, 0),
+                opacity=0.25,
+                position=tuple(self._cursor[0]),
+            )
+
+    def _on_tab_change(self, client, label: str) -> None:
+        """A browser selected another tab: the brush shows on the Paint tab only."""
+        with self._scene_lock:
+            cursor = self._cursor
+            if label == "Paint" and cursor is not None:
+                self._draw_cursor(cursor[0], cursor[1], clients=[client])
+            else:
+                client.scene.remove_by_name("/paint/cursor")
 
     # ================================================================== results ===============
     def _add_run(self, run: RunRecord, *, select: bool | None = None) -> None:
