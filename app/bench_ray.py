@@ -96,6 +96,8 @@ def options_from_args(args: argparse.Namespace) -> dict[str, Any] | None:
                 raise TsvecInputError(f"--{opt.replace('_', '-')} needs --ray")
         return None
     require_ray()
+    if args.ray != "local":
+        check_address(args.ray)
     if args.ray_workers is not None:
         if args.ray_workers < 1:
             raise TsvecInputError("--ray-workers must be >= 1")
@@ -112,6 +114,29 @@ def options_from_args(args: argparse.Namespace) -> dict[str, Any] | None:
         gpus_per_run=args.ray_gpus_per_run,
         jax_cache=args.jax_cache,
     )
+
+
+def check_address(address: str) -> None:
+    """Fail in seconds, with one line, where no Ray head listens at ``HOST:PORT``.
+
+    ``ray.init`` itself keeps retrying an unreachable address for minutes. ``auto`` and
+    ``ray://`` addresses are left to Ray (it answers those quickly).
+    """
+    from tsvec_core import TsvecInputError
+
+    if address == "auto" or "://" in address:
+        return
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise TsvecInputError(f"--ray {address}: give auto, HOST:PORT or ray://HOST:PORT")
+    try:
+        with socket.create_connection((host, int(port)), timeout=5.0):
+            pass
+    except OSError as e:
+        raise TsvecInputError(
+            f"--ray {address}: no Ray head answers there ({e.strerror or e}); "
+            "start one with `ray start --head`, or give no address for a local Ray"
+        ) from None
 
 
 def require_ray():

@@ -149,3 +149,18 @@ def test_without_ray_installed_the_message_says_how_to_install(monkeypatch, caps
 def test_ray_flags_need_ray(capsys, tmp_path):
     assert bench.bench_main([*ARGS, "--out", str(tmp_path), "--ray-workers", "2"]) == 2
     assert "--ray-workers needs --ray" in capsys.readouterr().err
+
+
+def test_an_address_without_a_ray_head_fails_in_one_line(capsys, tmp_path):
+    pytest.importorskip("ray", reason="Ray is not installed (pip install 'tsvec[cluster]')")
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    assert bench.bench_main([*ARGS, "--out", str(tmp_path), "--ray", f"127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"tsvec bench: --ray 127.0.0.1:{port}: no Ray head answers there")
+    assert err.count("\n") == 1
+    assert bench.bench_main([*ARGS, "--out", str(tmp_path), "--ray", "nohostport"]) == 2
+    assert "give auto, HOST:PORT" in capsys.readouterr().err
