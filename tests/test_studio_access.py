@@ -249,3 +249,24 @@ def test_healthz_fails_when_the_websocket_state_cannot_be_sent(studio):
     status, _, body = _request(studio.port, "/healthz")
     doc = json.loads(body)
     assert status == 503 and doc["websocket"] == "failed", doc
+
+
+def test_policy_survives_undecodable_headers():
+    """websockets keeps non-ASCII header bytes as surrogates; a token check must refuse them,
+    not raise (a raise would be a 500 from the handshake)."""
+    from websockets.http11 import Request
+    from websockets.streams import StreamReader
+
+    raw = (
+        b"GET /?token=\xff HTTP/1.1\r\nHost: x:8080\r\nAuthorization: Bearer \xe9\xff\r\n"
+        b"Cookie: tsvec_token_8080=\xe9\r\nOrigin: http://x:8080\r\nUpgrade: websocket\r\n\r\n"
+    )
+    reader = StreamReader()
+    reader.feed_data(raw)
+    gen = Request.parse(reader.read_line)
+    with pytest.raises(StopIteration) as stop:
+        next(gen)
+    request = stop.value.value
+    p = AccessPolicy.create("0.0.0.0", 8080, TOKEN)
+    assert p.check(request.path, request.headers, websocket=True).status == 401
+    assert p.check("/", request.headers, websocket=False).status == 401

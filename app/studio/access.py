@@ -45,6 +45,11 @@ def is_loopback_host(host: str) -> bool:
         return False
 
 
+def _b(text: str) -> bytes:
+    """Bytes of a header value whatever it holds (compare_digest needs bytes or ASCII)."""
+    return str(text).encode("utf-8", "surrogateescape")
+
+
 def new_token() -> str:
     """A fresh random access token (144 bits, URL-safe)."""
     return secrets.token_urlsafe(18)
@@ -158,7 +163,7 @@ class AccessPolicy:
             return True
         if not presented:
             return False
-        return hmac.compare_digest(presented.encode(), self.token.encode())
+        return hmac.compare_digest(_b(presented), _b(self.token))
 
     def presented_token(self, headers, query: dict[str, list[str]]) -> tuple[str | None, str]:
         """The token a request carries and where: cookie, ``Authorization: Bearer``, query."""

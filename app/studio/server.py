@@ -985,7 +985,8 @@ class Studio:
         with self._lock:
             picker = self.picker
         r = picker.default_brush_radius() if picker is not None else 0.05
-        return float(np.clip(round(r, 3), 0.005, 0.3))
+        # A coarse cloud gets fewer points per dab rather than a brush wider than the object.
+        return float(np.clip(round(r, 3), 0.01, 0.15))
 
     def _update_radius_slider(self) -> None:
         with self._lock:
@@ -1508,8 +1509,9 @@ class Studio:
         pts = np.asarray(p.scene.points, dtype=np.float32)
         n = _opt(p.scene.normals)
         size = float(self._point_size.value)
-        if n is not None:  # lift the dots off the mesh by their radius, so none is half hidden
-            pts = pts + max(0.002, 0.5 * size) * np.asarray(n, dtype=np.float32)
+        if n is not None:  # viser's point_size is about a dot's radius: lift dots by that much,
+            # so that none is half hidden in the mesh
+            pts = pts + max(0.002, size) * np.asarray(n, dtype=np.float32)
         scene.add_point_cloud(
             "/scene/points",
             points=pts,
@@ -1537,14 +1539,16 @@ class Studio:
                     "/scene/roi",
                     vertices=v,
                     faces=f,
-                    color=tuple(int(c) for c in draw.ROI_RGB),
+                    color=draw.ROI_PATCH_RGB,
                     side="double",
+                    cast_shadow=False,
+                    receive_shadow=False,
                 )
                 return
-        size = 1.5 * picker.surface_spacing  # neighbouring dots overlap
+        size = 0.8 * picker.surface_spacing  # dots ~1.6 spacings wide: neighbours overlap
         pts = picker.points[painted]
         if picker.normals is not None:
-            pts = pts + 0.5 * size * picker.normals[painted]
+            pts = pts + size * picker.normals[painted]
         scene.add_point_cloud(
             "/scene/roi",
             points=pts.astype(np.float32),
@@ -1960,8 +1964,8 @@ class Studio:
         headers = request.headers
         websocket = str(headers.get("Upgrade", "")).lower() == "websocket"
         route = request.path.partition("?")[0]
-        probe = list(headers.get_all("X-Tsvec-Probe"))
-        if websocket and probe and hmac.compare_digest(probe[0], self._probe_secret):
+        probe = [v.encode("utf-8", "surrogateescape") for v in headers.get_all("X-Tsvec-Probe")]
+        if websocket and probe and hmac.compare_digest(probe[0], self._probe_secret.encode()):
             return None  # /healthz's own probe (the secret never leaves this process)
         if not websocket and route in ("/healthz", "/healthz/"):
             hosts = list(headers.get_all("Host"))
