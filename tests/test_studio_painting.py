@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import cKDTree
 
 from app.studio.painting import CameraView, RoiEditor, SurfacePicker
 
@@ -123,3 +124,75 @@ def test_roi_editor_undo_redo_clear_invert():
     while ed.undo():
         pass
     assert ed.n_painted == 0
+
+
+def _patch_area(vertices: np.ndarray, faces: np.ndarray) -> float:
+    tri = np.asarray(vertices, dtype=np.float64)[faces]
+    return float(
+        0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    )
+
+
+def test_default_brush_paints_a_patch_of_dozens_of_points(sphere):
+    from app.studio.painting import BRUSH_SPACINGS
+
+    mesh, pts, nrm = sphere
+    with_mesh = SurfacePicker(pts, nrm, mesh)
+    cloud_only = SurfacePicker(pts, nrm, None)
+    # Area per point: the mesh's area / P, or estimated from the 8th neighbour without a mesh.
+    assert with_mesh.surface_spacing == pytest.approx(np.sqrt(mesh.area / len(pts)), rel=1e-9)
+    assert cloud_only.surface_spacing == pytest.approx(with_mesh.surface_spacing, rel=0.25)
+    r = with_mesh.default_brush_radius()
+    assert r == pytest.approx(BRUSH_SPACINGS * with_mesh.surface_spacing)
+    hit = with_mesh.pick(np.array([0.0, 0.0, 5.0]), np.array([0.0, 0.0, -1.0]))
+    n = int(with_mesh.brush(hit, r).sum())
+    assert 55 <= n <= 110, n  # ~pi * 5^2 = 78 points
+
+
+def test_roi_patch_is_solid_and_follows_the_brush(sphere):
+    from app.studio.draw import RoiPatch
+    from app.studio.painting import ROI_THRESHOLD
+
+    mesh, pts, nrm = sphere
+    picker = SurfacePicker(pts, nrm, mesh)
+    patch = RoiPatch(mesh, pts, picker.surface_spacing)
+    hit = picker.pick(np.array([0.0, 0.0, 5.0]), np.array([0.0, 0.0, -1.0]))
+    r = picker.default_brush_radius()
+    ed = RoiEditor(len(pts))
+    ed.apply(picker.brush(hit, r))
+    v, f = patch.geometry(ed.roi, ROI_THRESHOLD)
+    assert f.dtype == np.uint32 and f.max() < len(v)
+    # Solid: the patch covers the brush's disc (area ~ pi r^2), with no hole in the middle:
+    # every face around the hit (within r minus two spacings) is in the patch.
+    assert _patch_area(v, f) == pytest.approx(np.pi * r**2, rel=0.3)
+    s = picker.surface_spacing
+    inner = mesh.triangles_center[
+        np.linalg.norm(mesh.triangles_center - hit.point, axis=1) < r - 2 * s
+    ]
+    assert len(inner) > 10
+    d, _ = cKDTree(v[f].mean(axis=1)).query(inner)
+    assert d.max() < 0.5 * s, "a hole in the painted patch"
+    # ... and nothing far from it.
+    assert np.linalg.norm(v - hit.point, axis=1).max() < r + 2 * picker.surface_spacing
+    # Lifted off the surface (no z-fighting with the mesh), but only slightly.
+    lift = np.linalg.norm(v, axis=1) - 1.0
+    assert np.all(lift > -0.01) and np.all(lift < s)
+    # An empty ROI gives an empty patch.
+    v0, f0 = patch.geometry(np.zeros(len(pts), np.float32), ROI_THRESHOLD)
+    assert len(f0) == 0
+
+
+def test_roi_patch_subdivides_a_coarse_mesh():
+    from app.studio.draw import RoiPatch
+
+    box = trimesh.creation.box(extents=(1.0, 1.0, 0.2))  # 12 triangles
+    pts, fi = trimesh.sample.sample_surface_even(box, 3000, seed=1)
+    picker = SurfacePicker(pts, box.face_normals[fi], box)
+    patch = RoiPatch(box, pts, picker.surface_spacing)
+    assert len(patch.faces) > 100
+    hit = picker.pick(np.array([0.0, 0.0, 2.0]), np.array([0.0, 0.0, -1.0]))
+    r = 0.15
+    roi = picker.brush(hit, r).astype(np.float32)
+    v, f = patch.geometry(roi, 0.1)
+    # A disc-sized patch, not the whole 1 x 1 top face.
+    assert _patch_area(v, f) == pytest.approx(np.pi * r**2, rel=0.35)

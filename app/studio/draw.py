@@ -9,6 +9,8 @@ import numpy as np
 
 ROI_RGB = np.array([40, 200, 90], dtype=np.float64)
 DIM_RGB = np.array([150, 153, 165], dtype=np.float64)
+# The ROI patch is lit (the dots are not): a lighter green shades to about the dots' green.
+ROI_PATCH_RGB = (110, 225, 140)
 PARTICLE_RGB = (30, 110, 230)
 BEST_RGB = (255, 120, 0)
 ZAXIS_RGB = (200, 30, 160)
@@ -54,6 +56,50 @@ def coverage_colors(coverage: np.ndarray, target: np.ndarray, mode: str) -> np.n
         return _colormap(0.5 + 0.5 * d / s, "coolwarm")
     s = np.quantile(c, 0.99) or (c.max() or 1.0)
     return _colormap(c / s, "inferno")
+
+
+class RoiPatch:
+    """The ROI drawn as a solid surface patch: the mesh faces whose nearest cloud point is
+    painted, slightly above the mesh (dots alone leave the surface showing between them).
+
+    Faces longer than two surface spacings are subdivided once, at construction, so that a
+    coarse mesh (a 12-triangle box) still gets a patch the size of the brush.
+
+    Args:
+        mesh: the scene's surface (object frame), a ``trimesh.Trimesh``.
+        points: ``(P, 3)`` cloud the ROI weights belong to (object frame).
+        spacing: surface spacing of the cloud (``SurfacePicker.surface_spacing``).
+    """
+
+    MAX_FACES = 300_000  # subdivision stops short of this many faces
+
+    def __init__(self, mesh, points: np.ndarray, spacing: float) -> None:
+        import trimesh
+        from scipy.spatial import cKDTree
+
+        v = np.asarray(mesh.vertices, dtype=np.float64)
+        f = np.asarray(mesh.faces, dtype=np.int64)
+        area = float(mesh.area)
+        max_edge = max(2.0 * float(spacing), float(np.sqrt(4.0 * area / self.MAX_FACES)))
+        longest = float(np.linalg.norm(v[f] - v[np.roll(f, 1, axis=1)], axis=2).max())
+        if longest > max_edge:
+            try:
+                v, f = trimesh.remesh.subdivide_to_size(v, f, max_edge=max_edge, max_iter=12)
+            except ValueError:  # needs more rounds than that: keep the mesh as it is
+                pass
+        normals = trimesh.Trimesh(v, f, process=False).vertex_normals
+        # Above the mesh (no z-fighting) and below the points (lifted further in the studio).
+        self.vertices = (v + 0.3 * float(spacing) * normals).astype(np.float32)
+        self.faces = f.astype(np.uint32)
+        _, self.face_point = cKDTree(np.asarray(points, dtype=np.float64)).query(
+            v[f].mean(axis=1), k=1
+        )
+
+    def geometry(self, roi: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(vertices (V, 3) float32, faces (F, 3) uint32)`` of the painted faces (F may be 0)."""
+        faces = self.faces[np.asarray(roi)[self.face_point] > threshold]
+        used, inverse = np.unique(faces, return_inverse=True)
+        return self.vertices[used], inverse.reshape(-1, 3).astype(np.uint32)
 
 
 def polyline_segments(paths: np.ndarray) -> np.ndarray:

@@ -28,6 +28,10 @@ from scipy.spatial import cKDTree
 ROI_THRESHOLD = 0.1
 """A point is in the ROI when its weight exceeds this (the benchmark's ``green > 0.1``)."""
 
+BRUSH_SPACINGS = 5.0
+"""Default brush radius in surface spacings (:attr:`SurfacePicker.surface_spacing`): a dab of
+about ``pi * 5**2 ~ 80`` points, a patch that reads as one solid spot rather than a few dots."""
+
 # Points whose normal turns away from the brush's hit normal by more than ~107 degrees are not
 # painted: a round brush on a thin plate must not bleed onto the opposite face, while points
 # across a 90-degree rim (the pot's edge) still are.
@@ -164,8 +168,19 @@ class SurfacePicker:
         self.mesh = mesh if mesh is not None and len(mesh.faces) > 0 else None
         self._tree = cKDTree(self.points)
         # Mean nearest-neighbour spacing sets the point-picking tolerance and the occlusion slack.
-        d, _ = self._tree.query(self.points[:: max(1, len(self.points) // 2000)], k=2)
+        sample = self.points[:: max(1, len(self.points) // 2000)]
+        d, _ = self._tree.query(sample, k=9)  # missing neighbours (P < 9) come back as inf
         self.spacing = float(np.mean(d[:, 1])) if len(self.points) > 1 else 1e-3
+        # The nearest neighbour of an evenly sampled surface is ~half the distance between
+        # rows of points; what a brush covers is set by the area per point instead.
+        if self.mesh is not None and float(self.mesh.area) > 0:
+            area_per_point = float(self.mesh.area) / len(self.points)
+        elif len(self.points) > 8:  # the disc through the 8th neighbour holds ~8 points
+            area_per_point = float(np.mean(np.pi * d[:, 8] ** 2 / 8.0))
+        else:
+            area_per_point = self.spacing**2
+        self.surface_spacing = float(np.sqrt(area_per_point))
+        """Side of the square of surface each point stands for (object units)."""
         self._intersector = None
         if self.mesh is not None:
             try:
@@ -220,6 +235,10 @@ class SurfacePicker:
         p = np.asarray(positions, dtype=np.float64)
         _, i = self._tree.query(p.reshape(-1, 3), k=1)
         return p + amount * self.normals[i].reshape(p.shape)
+
+    def default_brush_radius(self) -> float:
+        """Brush radius of :data:`BRUSH_SPACINGS` surface spacings (object units)."""
+        return BRUSH_SPACINGS * self.surface_spacing
 
     # ---- selections ----------------------------------------------------------------------
     def brush(self, hit: Hit, radius: float) -> np.ndarray:

@@ -144,3 +144,11 @@ async def probe_websocket(port: int, headers: dict[str, str], timeout: float) ->
 def gui_input_handle(server: Any, uuid: str) -> Any:
     """The server-wide GUI input handle with this uuid (None if there is none)."""
     return server.gui._gui_input_handle_from_uuid.get(uuid)
+
+
+def run_javascript(server: Any, client_id: int, source: str) -> bool:
+    """Run a script in one browser (viser's ``RunJavascriptMessage``, which viser itself uses
+    to load plotly.js); app/studio/tabs.py uses it to learn which tab a browser shows."""
+    from viser import _messages
+
+    return send_to_client(server, client_id, _messages.RunJavascriptMessage(source=source))
