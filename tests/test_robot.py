@@ -372,7 +372,7 @@ def test_stop_after_failures(model, pot):
     cut = replay_ik(
         model, far, poses, max_iters_per_waypoint=10, max_iters_first=50, stop_after_failures=3
     )
-    assert not cut.reachable and cut.collisions == []
+    assert not cut.reachable and cut.collisions == [] and cut.stopped and not full.stopped
     assert cut.iterations.sum() < full.iterations.sum() / 5  # it stopped early
     assert np.isinf(cut.position_error_mm[4:]).all()  # 4 failures (0..3) then stop
     np.testing.assert_array_equal(cut.q[:4], full.q[:4])  # same IK up to the stop

@@ -90,6 +90,8 @@ class IkResult:
         iterations: (T,) IK steps taken per waypoint.
         max_velocity_ratio: max over k, j of |q_k − q_{k−1}| / (v_max Δt_k) (> 1: too fast).
         solve_time_s: wall time of the IK loop (without collision checks).
+        stopped: the IK or its collision check stopped early (``stop_after_failures`` or
+            ``deadline``): the figures are incomplete, the result only says "not better".
     """
 
     joint_names: tuple[str, ...]
@@ -108,6 +110,7 @@ class IkResult:
     max_velocity_ratio: float
     solve_time_s: float
     config: IkConfig = field(default_factory=IkConfig)
+    stopped: bool = False
 
     @property
     def failing_waypoints(self) -> np.ndarray:
@@ -234,7 +237,9 @@ def solve_ik(
             with an object; skipped when None or when the model has no object).
         stop_after_failures: stop tracking once more than this many waypoints are not ok
             (a placement search drops a candidate that cannot win); the waypoints left hold
-            the last joints with infinite errors, and no collision check runs.
+            the last joints with infinite errors, and no collision check runs. The collision
+            check also stops once more than this many waypoints are not ok or in collision
+            (the collisions after that are not listed).
         deadline: a ``time.perf_counter()`` value: stop the same way once it has passed (a
             time-boxed search discards such a result).
 
@@ -344,9 +349,13 @@ def solve_ik(
     else:
         max_ratio = 0.0
     collisions: list[tuple[int, str, str, float]] = []
-    if config.check_collisions and not stopped:
-        collisions = find_collisions(model, q, object_pose, config.collision_depth_m)
     ok = (e_pos <= config.reach_tol_mm) & (e_ori <= config.reach_tol_deg) & (margins >= -1e-9)
+    if config.check_collisions and not stopped:
+        collisions, complete = _collisions(
+            model, q, object_pose, config.collision_depth_m, stop_after=stop_after_failures,
+            bad=~ok, deadline=deadline,
+        )  # fmt: skip
+        stopped = not complete
     return IkResult(
         joint_names=model.joint_names,
         t=t,
@@ -364,6 +373,7 @@ def solve_ik(
         max_velocity_ratio=max_ratio,
         solve_time_s=solve_time,
         config=config,
+        stopped=stopped,
     )
 
 
@@ -378,17 +388,46 @@ def _geom_label(m: mujoco.MjModel, gid: int) -> str:
 
 
 def find_collisions(
-    model: PandaModel, q: np.ndarray, object_pose: np.ndarray | None, depth_m: float = 5e-4
+    model: PandaModel,
+    q: np.ndarray,
+    object_pose: np.ndarray | None,
+    depth_m: float = 5e-4,
+    *,
+    stop_after: int | None = None,
+    bad: np.ndarray | None = None,
 ) -> list[tuple[int, str, str, float]]:
     """Robot penetrations of the object and of the table plane along ``q`` (T, 7).
 
     The pen tip never counts. MuJoCo collides the robot's collision meshes with the object's
     convex hull. For a convex object that is exact; otherwise each hull contact is confirmed by
     testing points sampled on the robot geom against the exact (watertight) object mesh, and
-    dropped when none is inside.
+    dropped when none is inside. ``stop_after``: stop once more than this many waypoints are
+    bad, i.e. marked in ``bad`` (T,) or in collision.
 
     Returns:
         ``[(waypoint, robot_geom, "object" | "table", depth_m), ...]``, one per pair and waypoint.
+    """
+    return _collisions(model, q, object_pose, depth_m, stop_after=stop_after, bad=bad)[0]
+
+
+def _collisions(
+    model: PandaModel,
+    q: np.ndarray,
+    object_pose: np.ndarray | None,
+    depth_m: float = 5e-4,
+    *,
+    stop_after: int | None = None,
+    bad: np.ndarray | None = None,
+    deadline: float | None = None,
+) -> tuple[list[tuple[int, str, str, float]], bool]:
+    """:func:`find_collisions`, also stopped at ``deadline`` (a ``time.perf_counter()``).
+
+    The stops serve the placement search: it drops a candidate that cannot win, and the exact
+    check of a non-convex object is the slow part.
+
+    Returns:
+        ``([(waypoint, robot_geom, "object" | "table", depth_m), ...], complete)``: one entry
+        per pair and waypoint; ``complete`` is False when it stopped early.
     """
     m, d = model.model, model.data
     others = {}
@@ -400,11 +439,16 @@ def find_collisions(
     if model.table_z is not None:
         others[m.geom(TABLE_GEOM).id] = "table"
     if not others:
-        return []
+        return [], True
     exact = model.has_object and not model.object_convex
     pts = dict(collision_points(model)) if exact else {}
     out = []
+    n_bad = 0 if bad is None else int(np.count_nonzero(bad))
     for k in range(len(q)):
+        if (stop_after is not None and n_bad > stop_after) or (
+            deadline is not None and time.perf_counter() > deadline
+        ):
+            return out, False
         model.forward(q[k])
         mujoco.mj_collision(m, d)
         hits: dict[tuple[int, str], float] = {}
@@ -422,8 +466,10 @@ def find_collisions(
                 p_obj = (pts[gid] @ Rb.T + d.xpos[bid] - t_bo) @ R_bo
                 if not model.object_mesh.contains(p_obj).any():
                     continue
+            if not (out and out[-1][0] == k) and not (bad is not None and bad[k]):
+                n_bad += 1
             out.append((k, _geom_label(m, gid), what, depth))
-    return out
+    return out, True
 
 
 def ik_config_fields() -> list[str]:

@@ -204,7 +204,7 @@ _H_MAX = 1.05
 _YAWS = np.arange(-180.0, 180.0, 15.0)
 _RHO_BANDS = (0.35, 0.5)  # strata of the IK checks: distance bands (m) ...
 _BOTTOM_BANDS = (0.2, 0.45)  # ... and bands of the object's bottom above the table (m)
-N_EXPLORE = 12  # strata checked before a local search from the best so far
+N_EXPLORE = 6  # strata checked before a local search from the best so far
 BASE_CLEARANCE = 0.15  # m: the object keeps this far from the base axis (link0 is 0.11 m wide)
 
 
@@ -357,12 +357,12 @@ def suggest_placement(
     res0 = start_report.result
     per_step = float(res0.solve_time_s) / max(1, int(np.sum(res0.iterations)))
     per_check = per_step * (2 * T + 30 * max(1, placement_measure(start_report)[0] // 4))
-    timed = False
+    recent: list[float] = []
 
     def verify(y: float, r: float, h: float, al: float, sc: float, limit: int) -> bool | None:
         """Real IK at one candidate, stopped after ``limit`` failing waypoints. Returns None
         when the time budget does not allow it, else whether the IK was stopped."""
-        nonlocal best_rep, best, per_check, timed, verified
+        nonlocal best_rep, best, per_check, verified
         if time.perf_counter() - t0 + per_check > time_budget_s:
             return None
         g1, c1 = cands(np.array([y]), np.array([r]), np.array([h]), al)
@@ -373,15 +373,18 @@ def suggest_placement(
         rep = check_reachability(
             model, pl, poses, cfg, stop_after_failures=limit, deadline=t0 + time_budget_s
         )
-        dt = time.perf_counter() - t1
-        per_check, timed = (max(per_check, dt) if timed else dt), True
+        recent.append(time.perf_counter() - t1)
+        # The IK itself stops at the deadline; this estimate only avoids starting a check that
+        # would be cut short: the mean of the last three (local-search checks cost alike).
+        per_check = float(np.mean(recent[-3:]))
         verified += 1
-        stopped = bool(np.isinf(rep.worst_position_error_mm))
+        stopped = bool(rep.result.stopped)
         checks.append(
             dict(yaw_deg=float(y), rho_m=float(r), height_m=float(h), proxy=float(sc),
                  unreachable=placement_measure(rep)[0], stopped=stopped)
         )  # fmt: skip
-        if is_better(rep, best_rep):
+        # A stopped IK (failures or the deadline) has no collision check: never a winner.
+        if not stopped and is_better(rep, best_rep):
             best_rep, best = rep, (pl, c1[0] - c0, float(np.rad2deg(g1[0])))
             best_params[:] = [y, r, h, al]
         return stopped
