@@ -219,6 +219,7 @@ def solve_ik(
     q_start: np.ndarray | None = None,
     object_pose: np.ndarray | None = None,
     stop_after_failures: int | None = None,
+    stop_after_unreachable: int | None = None,
     deadline: float | None = None,
     **overrides,
 ) -> IkResult:
@@ -237,9 +238,10 @@ def solve_ik(
             with an object; skipped when None or when the model has no object).
         stop_after_failures: stop tracking once more than this many waypoints are not ok
             (a placement search drops a candidate that cannot win); the waypoints left hold
-            the last joints with infinite errors, and no collision check runs. The collision
-            check also stops once more than this many waypoints are not ok or in collision
-            (the collisions after that are not listed).
+            the last joints with infinite errors, and no collision check runs.
+        stop_after_unreachable: stop the collision check once more than this many waypoints
+            are not ok or in collision (default: ``stop_after_failures``); the collisions after
+            that are not listed.
         deadline: a ``time.perf_counter()`` value: stop the same way once it has passed (a
             time-boxed search discards such a result).
 
@@ -351,9 +353,10 @@ def solve_ik(
     collisions: list[tuple[int, str, str, float]] = []
     ok = (e_pos <= config.reach_tol_mm) & (e_ori <= config.reach_tol_deg) & (margins >= -1e-9)
     if config.check_collisions and not stopped:
+        limit = stop_after_failures if stop_after_unreachable is None else stop_after_unreachable
         collisions, complete = _collisions(
-            model, q, object_pose, config.collision_depth_m, stop_after=stop_after_failures,
-            bad=~ok, deadline=deadline,
+            model, q, object_pose, config.collision_depth_m, stop_after=limit, bad=~ok,
+            deadline=deadline,
         )  # fmt: skip
         stopped = not complete
     return IkResult(

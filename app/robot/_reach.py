@@ -216,7 +216,7 @@ def suggest_placement(
     *,
     time_budget_s: float = 5.0,
     max_verified: int = 40,
-    map_waypoints: int = 48,
+    map_waypoints: int = 32,
     start_report: ReachReport | None = None,
 ) -> PlacementSuggestion:
     """Search an upright move (translation, yaw about the vertical) of ``start`` that makes
@@ -322,10 +322,10 @@ def suggest_placement(
     tried += len(Y)
     if len(Y) == 0:
         return done(start_report, best)
-    # 3. the best 600 by reachability get the collision proxy at the start's azimuth (and in
+    # 3. the best 300 by reachability get the collision proxy at the start's azimuth (and in
     # front of the robot when the start is far to the side: joint 1's limits)
     sa = score(*cands(Y, Rr, H, 0.0), idx_a, False)
-    top = np.argsort(-sa, kind="stable")[:600]
+    top = np.argsort(-sa, kind="stable")[:300]
     alphas = [alpha0] + ([0.0] if abs(alpha0) > np.deg2rad(30) else [])
     pool = []  # (score, yaw, rho, h, alpha)
     for al in alphas:
@@ -370,9 +370,12 @@ def suggest_placement(
             return False
         pl = _candidate(start, c0, g1[0], c1[0])
         t1 = time.perf_counter()
+        # The IK stops at ``limit`` failing waypoints (the costly part); the collision check,
+        # cheap in comparison, only where the candidate can no longer beat the best.
         rep = check_reachability(
-            model, pl, poses, cfg, stop_after_failures=limit, deadline=t0 + time_budget_s
-        )
+            model, pl, poses, cfg, stop_after_failures=limit,
+            stop_after_unreachable=placement_measure(best_rep)[0], deadline=t0 + time_budget_s,
+        )  # fmt: skip
         recent.append(time.perf_counter() - t1)
         # The IK itself stops at the deadline; this estimate only avoids starting a check that
         # would be cut short: the mean of the last three (local-search checks cost alike).
