@@ -357,3 +357,32 @@ def test_suggestion_reuses_the_last_check(env, monkeypatch):
     _click(rt._suggest_btn)
     _wait_idle(rt, 60)
     assert seen["start_report"] is checked
+
+
+def test_solve_ik_auto_placement(env):
+    """Solve IK at an out-of-reach placement: with Auto placement (the default) the search runs
+    and its better placement is applied and replayed; without it nothing moves."""
+    studio, rt = env
+    assert rt._auto_place.value  # on by default
+    try:
+        rt._auto_place.value = False
+        rt.set_placement(0.95, 0.0, 0.45, 0.0)
+        _click(rt._solve_btn)
+        _wait_idle(rt, 60)
+        assert not rt.replay.result.reachable
+        assert [float(h.value) for h in (rt._x, rt._y, rt._z, rt._yaw)] == [0.95, 0.0, 0.45, 0.0]
+        rt._auto_place.value = True
+        _click(rt._solve_btn)
+        _wait_idle(rt, 60)
+        res = rt.replay.result
+        assert res.reachable, rt._report_md.content
+        assert rt._report_md.content.startswith("**Auto placement applied**")
+        moved = [float(h.value) for h in (rt._x, rt._y, rt._z, rt._yaw)]
+        assert not np.allclose(moved, [0.95, 0.0, 0.45, 0.0])
+        # the replay is at the placement the numbers now show (not marked stale)
+        np.testing.assert_allclose(
+            rt.placement().T_base_object, rt.replay.placement.T_base_object, atol=1e-9
+        )
+        assert "Placement changed" not in rt._errors_md.content
+    finally:
+        rt._auto_place.value = True

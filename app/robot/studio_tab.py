@@ -460,6 +460,12 @@ class RobotTab:
             )
             self._check_btn = gui.add_button("Check reachability", icon=viser.Icon.TARGET)
             self._suggest_btn = gui.add_button("Suggest placement", icon=viser.Icon.WAND)
+            self._auto_place = gui.add_checkbox(
+                "Auto placement",
+                True,
+                hint="Solve IK: when waypoints are unreachable here, search a placement (about "
+                "5 s) and use it if it is better (never a worse one)",
+            )
             self._solve_btn = gui.add_button("Solve IK", color="green", icon=viser.Icon.ROBOT)
             self._progress = gui.add_progress_bar(0.0, animated=True, visible=False)
             self._status_md = gui.add_markdown("_Idle._")
@@ -847,12 +853,43 @@ class RobotTab:
         return obj, run, poses, pl, pen, speed
 
     def solve_ik(self) -> Future:
-        """Submit the IK replay of the selected run; the Future returns the :class:`Replay`."""
-        obj, run, poses, pl, pen, speed = self._inputs()
+        """Submit the IK replay of the selected run; the Future returns the :class:`Replay`.
+
+        With **Auto placement** on and waypoints unreachable at the current placement, the
+        placement search runs first (``suggest_budget_s``); a better placement it finds is
+        applied to the numbers and replayed, a worse one never."""
+        obj, run, poses, pl0, pen, speed = self._inputs()
+        auto, budget = bool(self._auto_place.value), self.suggest_budget_s
 
         def job() -> Replay:
-            model = self._job_model(obj, pl.scale, pen)
-            res = replay_ik(model, pl, poses, tool_speed=speed)
+            model = self._job_model(obj, pl0.scale, pen)
+            pl, cfg = pl0, IkConfig(tool_speed=speed)
+            res = replay_ik(model, pl, poses, cfg)
+            head = ""
+            if not res.reachable and auto:
+                sug = suggest_placement(
+                    model, poses, pl, cfg, time_budget_s=budget,
+                    start_report=report_from_result(res, pl),
+                )  # fmt: skip
+                (n0, _), (n1, _) = (
+                    placement_measure(sug.start_report),
+                    placement_measure(sug.report),
+                )
+                if sug.improved:
+                    self.apply_placement(sug.placement)
+                    pl, res = sug.placement, sug.report.result
+                    move = ", ".join(f"{v:+.2f}" for v in sug.offset_m)
+                    head = (
+                        f"**Auto placement applied**: unreachable waypoints {n0} → {n1} of "
+                        f"{len(poses)} (moved ({move}) m, yaw {sug.yaw_deg:+.0f}°; "
+                        f"{sug.seconds:.1f} s)"
+                    )
+                else:
+                    head = (
+                        f"**Auto placement**: no better placement found in {sug.seconds:.1f} s; "
+                        f"the current one is kept ({n0} of {len(poses)} unreachable)"
+                    )
+                self.notify("Solve IK", head.replace("**", ""), error=not sug.improved)
             names = tuple(n for n, _ in robot_visuals(model))
             T, B = len(res.q), len(names)
             wxyz, xyz = np.zeros((T, B, 4)), np.zeros((T, B, 3))
@@ -869,7 +906,7 @@ class RobotTab:
             self._install_replay(rep)
             # The IK's own reachability report replaces whatever the IK folder showed before
             # (an older check or suggestion): one current result, never stale text.
-            self._show_report(report_from_result(res, pl), len(poses), pl, poses, "Solve IK")
+            self._show_report(report_from_result(res, pl), len(poses), pl, poses, "Solve IK", head)
             verdict = "reachable" if res.reachable else "NOT reachable"
             self.notify(
                 "Solve IK",
@@ -877,11 +914,11 @@ class RobotTab:
                 f"{res.position_error_mm.max():.3f} mm / {res.orientation_error_deg.max():.3f}°",
                 error=not res.reachable,
             )
-            if not res.reachable:
+            if not res.reachable and not auto:
                 self.notify(
                     "Solve IK",
-                    "Some waypoints are not reachable here: **Suggest placement** searches a "
-                    "better placement (about 5 s) and applies it only if it is better.",
+                    "Some waypoints are not reachable here: Suggest placement (or Auto "
+                    "placement) searches a better placement, about 5 s, used only if better.",
                 )
             return rep
 
