@@ -229,11 +229,14 @@ def suggest_placement(
        reachability map (:mod:`app.robot._reachmap`) on ``map_waypoints`` evenly spaced
        waypoints. Joint 1 makes the map the same at every azimuth, so the grid is searched at
        the start's azimuth only.
-    3. The best 200 are rescored with the collision proxy (arm points against the object, joint
-       1's limits) on more waypoints, refined on a finer grid (±7.5°, ±2.5 cm) around the best.
-    4. The best few distinct candidates, in score order, get the real IK on every waypoint
-       until one is fully reachable, ``max_verified`` were checked or ``time_budget_s`` would
-       be exceeded. The best by :func:`placement_measure` wins if it beats ``start``.
+    3. The best 300 are rescored with the collision proxy (arm points against the object,
+       joint 1's limits); the best of each stratum (45° of yaw × distance band × height band)
+       is kept, ``max_verified`` at most, in a round robin over the height bands.
+    4. The real IK on every waypoint, in that order, each check stopped as soon as it cannot
+       beat the best so far; after a few strata a local search (±15°, ±5 cm, then half) from
+       the best; until one is fully reachable or ``time_budget_s`` (the IK checks stop at that
+       deadline). The best by :func:`placement_measure` wins if it beats ``start``; a stopped
+       check never wins. See docs/robot.md ("Placement search") for the measured effect.
     """
     t0 = time.perf_counter()
     cfg = config or IkConfig()
