@@ -8,6 +8,8 @@ Typical use::
     placement = default_placement(mesh.bounds, 1.0)
     result = replay_ik(model, placement, poses)       # poses: (T, 7) [x,y,z,qw,qx,qy,qz]
     export_joint_json("joints.json", result, placement=placement)
+    sug = suggest_placement(model, poses, placement)   # better placement, never a worse one
+    render_replay(result, model, placement, "replay.mp4")   # MP4 (MuJoCo offscreen)
 """
 
 from ._export import (
@@ -31,10 +33,14 @@ from ._reach import (
     PlacementSuggestion,
     ReachReport,
     check_reachability,
+    is_better,
+    placement_measure,
     replay_ik,
+    report_from_result,
     suggest_placement,
 )
 from ._trajectory import PoseTrajectory, read_trajectory
+from ._video import VideoInfo, VideoUnavailable, check_video_backend, render_replay
 from .cli_ik import ik_main
 
 __all__ = [
@@ -46,21 +52,28 @@ __all__ = [
     "PlacementSuggestion",
     "PoseTrajectory",
     "ReachReport",
+    "VideoInfo",
+    "VideoUnavailable",
     "body_poses",
     "check_reachability",
+    "check_video_backend",
     "default_placement",
     "export_joint_csv",
     "export_joint_json",
     "find_collisions",
     "ik_main",
+    "is_better",
     "load_joint_csv",
     "load_joint_json",
     "load_panda",
     "parse_placement",
     "placement_at",
+    "placement_measure",
     "poses_to_tool_targets",
     "read_trajectory",
+    "render_replay",
     "replay_ik",
+    "report_from_result",
     "robot_visuals",
     "solve_ik",
     "suggest_placement",
