@@ -1,9 +1,12 @@
 """End-to-end test of the studio in a real browser (Debian chromium driven by playwright).
 
-Opens the page, picks the built-in pot, paints by clicking on the canvas at a pixel computed
-from the camera the server set, runs a small TSVEC plan and cancels it after live updates
-arrived, runs a second one to the end, downloads the JSON trajectory and validates it with the
-core's loader, and saves a screenshot under ``artifacts/``.
+Opens the page, checks that the panel's tabs sit in one row, picks the built-in pot, paints by
+clicking on the canvas at a pixel computed from the camera the server set (the brush sphere
+shows on the Paint tab only), runs a small TSVEC plan and cancels it after live updates
+arrived, starts a second one (only its own path is drawn, not the cancelled one's), replaces
+it by a third that runs to the end, downloads the JSON trajectory and validates it with the
+core's loader, checks the Plan tab's active-preset line, and saves a screenshot under
+``artifacts/``.
 
 Never skipped silently: chromium and playwright are test requirements (``.ci/run`` installs
 them). With ``TSVEC_DOCS_SCREENSHOTS=1`` it also writes the screenshots of ``docs/app.md``
@@ -61,6 +64,9 @@ def studio(tmp_path_factory):
             draw_hz=5.0,
         )
     )
+    # The paper's update runs to the iteration cap ("robust" may converge and stop before the
+    # test's Cancel); set before the scene loads, so that the JIT warm-up compiles this one.
+    s._variant_dd.value = "paper"
     yield s
     s.close()
 
@@ -85,6 +91,21 @@ def _launch(p, tmp):
         viewport={"width": 1280, "height": 800},
         accept_downloads=True,
     )
+
+
+def _node_names(scene) -> set[str]:
+    """Scene nodes the server sent (and not removed) to the browsers of this scene API
+    (viser's registry; the browser's scene mirrors it)."""
+    return set(scene._handle_from_node_name)
+
+
+def _close_notifications(page) -> None:
+    """Close the "Software WebGL rendering" note (headless chromium) before screenshots."""
+    for b in page.locator(".mantine-Notification-closeButton").all():
+        try:
+            b.click(timeout=5_000)
+        except Exception:
+            pass
 
 
 def _live_update_number(page) -> int:
@@ -113,6 +134,23 @@ def test_studio_in_browser(studio):
             page.goto(studio.url)
             page.get_by_role("button", name="Load scene").wait_for(timeout=60_000)
 
+            # ---- the panel's tabs fit one row (a Robot tab on a second row was a bug) ------
+            want = ["Scene", "Paint", "Plan", "Runs", "Robot"][: len(studio._tabs.labels)]
+            tabs = page.get_by_role("tab")
+            _wait(lambda: tabs.count() >= len(want), 30, "the tab strip")
+            names = [
+                (tabs.nth(i).get_attribute("title") or "").strip() for i in range(tabs.count())
+            ]
+            assert names[: len(want)] == want, names
+            boxes = [tabs.nth(i).bounding_box() for i in range(len(want))]
+            assert max(b["y"] for b in boxes) - min(b["y"] for b in boxes) < 2, boxes
+            # The hidden tab reporter (app/studio/tabs.py) says which tab this browser shows.
+            client = _wait(
+                lambda: next(iter(studio.server.get_clients().values()), None), 10, "client"
+            )
+            _wait(lambda: studio._tabs.get(client.client_id) == "Scene", 30, "the tab report")
+            assert not page.get_by_text("tsvec-active-tab").first.is_visible()
+
             # ---- pick the built-in pot --------------------------------------------------
             page.get_by_label("Scene", exact=True).first.click()
             page.get_by_role("option", name=pot.label, exact=True).click()
@@ -128,9 +166,6 @@ def test_studio_in_browser(studio):
             assert studio.prepared.source.key == pot.key
 
             # ---- set a known camera and paint by clicking on the canvas ------------------
-            client = _wait(
-                lambda: next(iter(studio.server.get_clients().values()), None), 10, "client"
-            )
             pts = np.asarray(studio.prepared.scene.points)
             center = 0.5 * (pts.min(0) + pts.max(0))
             up = np.array([0.0, 1.0, 0.0])
@@ -156,6 +191,7 @@ def test_studio_in_browser(studio):
             box = page.locator("canvas").first.bounding_box()
             x, y = box["x"] + uv[0] * box["width"], box["y"] + uv[1] * box["height"]
             page.get_by_role("tab", name="Paint").click()
+            _wait(lambda: studio._tabs.get(client.client_id) == "Paint", 30, "the Paint tab")
             studio._radius.value = 0.12
             page.mouse.click(x, y)
             _wait(lambda: studio.editor.n_painted > 0, 10, "painted points after the click")
@@ -168,16 +204,25 @@ def test_studio_in_browser(studio):
             time.sleep(0.4)  # the viewer throttles clicks
             page.mouse.click(x + 40, y)  # a second dab next to it
             _wait(lambda: studio.editor.n_painted > len(painted), 10, "the second dab")
+            # The brush sphere is in this browser's scene on the Paint tab; the ROI patch too.
+            assert "/paint/cursor" in _node_names(client.scene)
+            assert "/scene/roi" in _node_names(studio.server.scene)
             if DOCS_SHOTS:
-                for k in range(1, 9):  # a band of dabs for the picture (clicks are throttled)
+                studio._radius.value = studio._default_radius()
+                for k in range(1, 7):  # a band of dabs for the picture (clicks are throttled)
                     time.sleep(0.4)
                     page.mouse.click(x - 45 * k + 150, y + 6 * k - 20)
                 time.sleep(1.5)
+                _close_notifications(page)
+                time.sleep(0.5)
                 page.screenshot(path=str(REPO / "docs" / "img" / "studio_paint.png"))
 
             # ---- plan #1: watch live updates arrive, then cancel -------------------------
             _wait(studio.wait_scene_ready, 180, "the SDF")
             page.get_by_role("tab", name="Plan").click()
+            # Another tab: the brush sphere leaves this browser's scene, clicks do not paint.
+            _wait(lambda: "/paint/cursor" not in _node_names(client.scene), 30, "no cursor")
+            assert studio._tabs.get(client.client_id) == "Plan"
             page.get_by_role("button", name="Plan", exact=True).click()
             n0 = _wait(
                 lambda: _live_update_number(page) >= 1 and _live_update_number(page),
@@ -188,21 +233,42 @@ def test_studio_in_browser(studio):
             assert studio.draw_count >= 2
             if DOCS_SHOTS:
                 time.sleep(2.5)
+                _close_notifications(page)
                 page.screenshot(path=str(REPO / "docs" / "img" / "studio_plan.png"))
+            plot = page.get_by_text("V against iteration", exact=True).locator("..")
+            plot.scroll_into_view_if_needed()
+            plot.screenshot(path=str(ARTIFACTS / "browser_vplot.png"))  # its top tick label
             page.get_by_role("button", name="Cancel", exact=True).click()
             _wait(lambda: len(studio.runs) >= 1, 60, "the cancelled run")
-            assert studio.runs[0].cancelled and studio.runs[0].iterations < 4000
+            first = studio.runs[0]
+            assert first.cancelled and first.iterations < 4000, (first.status, first.iterations)
+            # The cancelled run is shown as a result (its best path).
+            _wait(lambda: "/result/best" in _node_names(studio.server.scene), 10, "its path")
+            assert not {n for n in _node_names(studio.server.scene) if n.startswith("/plan/")}
 
-            # ---- plan #2: a short run to the end ------------------------------------------
+            # ---- plan #2: only the new run's path is drawn (not the cancelled one's) -------
+            shown = _live_update_number(page)
+            page.get_by_role("button", name="Plan", exact=True).click()
+            _wait(lambda: _live_update_number(page) > shown, 120, "plan #2's first update")
+            nodes = _node_names(studio.server.scene)
+            assert {"/plan/particles", "/plan/best"} <= nodes, nodes
+            assert not {n for n in nodes if n.startswith("/result")}, nodes
+
+            # ---- plan #3 replaces #2 (latest wins) and runs to the end ---------------------
             studio._iters.value = 30
             page.get_by_role("button", name="Plan", exact=True).click()
-            _wait(lambda: len(studio.runs) >= 2, 120, "the finished run")
-            run = studio.runs[1]
+            _wait(lambda: len(studio.runs) >= 3, 120, "the finished run")
+            assert studio.runs[1].cancelled
+            run = studio.runs[2]
             assert not run.cancelled and run.iterations == 30, (run.status, run.iterations)
             assert np.all(np.isfinite(run.best_poses))
+            # Its result replaces the live drawing (_add_run lists the run, then redraws).
+            _wait(lambda: "/result/best" in _node_names(studio.server.scene), 10, "its path")
+            nodes = _node_names(studio.server.scene)
+            assert not {n for n in nodes if n.startswith("/plan/")}, nodes
 
             # ---- download the JSON and validate it ---------------------------------------
-            page.get_by_role("tab", name="Results").click()
+            page.get_by_role("tab", name="Runs").click()
             with page.expect_download(timeout=30_000) as dl:
                 page.get_by_role("button", name="Download trajectory", exact=True).click()
             out = ARTIFACTS / "browser_trajectory.json"
@@ -215,6 +281,18 @@ def test_studio_in_browser(studio):
             expect = np.asarray(run.best_poses)[:, 4:] * float(sc.scale) + np.asarray(sc.offset)
             np.testing.assert_allclose(traj.poses[:, :3], expect, atol=1e-5)
             page.screenshot(path=str(ARTIFACTS / "browser_studio.png"))
+
+            # ---- the Plan tab names the active preset --------------------------------------
+            page.get_by_role("tab", name="Plan").click()
+            body = lambda: page.evaluate("() => document.body.innerText")  # noqa: E731
+            assert "Preset: custom" in body()  # the test's small settings are no preset
+            page.get_by_role("button", name="Fast (CPU)", exact=True).click()
+            _wait(lambda: "Preset: Fast (CPU) for tsvec" in body(), 20, "the preset line")
+            particles = page.get_by_label("Particles", exact=True)
+            particles.fill(str(int(studio._n_particles.value) + 1))
+            particles.press("Tab")
+            _wait(lambda: "Particles edited" in body(), 20, "the preset line after an edit")
+            assert "Preset: custom (Fast (CPU) with Particles edited)" in body()
             ctx.close()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -176,7 +176,7 @@ def test_roi_patch_is_solid_and_follows_the_brush(sphere):
     assert np.linalg.norm(v - hit.point, axis=1).max() < r + 2 * picker.surface_spacing
     # Lifted off the surface (no z-fighting with the mesh), but only slightly.
     lift = np.linalg.norm(v, axis=1) - 1.0
-    assert np.all(lift > -0.01) and np.all(lift < s)
+    assert np.all(lift > -0.01) and np.all(lift < RoiPatch.LIFT_SPACINGS * s + 0.01)
     # An empty ROI gives an empty patch.
     v0, f0 = patch.geometry(np.zeros(len(pts), np.float32), ROI_THRESHOLD)
     assert len(f0) == 0

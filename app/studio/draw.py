@@ -9,8 +9,9 @@ import numpy as np
 
 ROI_RGB = np.array([40, 200, 90], dtype=np.float64)
 DIM_RGB = np.array([150, 153, 165], dtype=np.float64)
-# The ROI patch is lit (the dots are not): a lighter green shades to about the dots' green.
-ROI_PATCH_RGB = (110, 225, 140)
+# The ROI patch is a lit mesh (the dots are not): the scene's lights brighten it, so it starts
+# darker than the dots' green to end up about as saturated.
+ROI_PATCH_RGB = (30, 165, 70)
 PARTICLE_RGB = (30, 110, 230)
 BEST_RGB = (255, 120, 0)
 ZAXIS_RGB = (200, 30, 160)
@@ -62,8 +63,9 @@ class RoiPatch:
     """The ROI drawn as a solid surface patch: the mesh faces whose nearest cloud point is
     painted, slightly above the mesh (dots alone leave the surface showing between them).
 
-    Faces longer than two surface spacings are subdivided once, at construction, so that a
-    coarse mesh (a 12-triangle box) still gets a patch the size of the brush.
+    Faces with an edge longer than 1.5 surface spacings are subdivided once, at construction:
+    a coarse mesh (a 12-triangle box) still gets a patch the size of the brush, and long thin
+    triangles (the pot's wall) do not stick out of the patch as spikes.
 
     Args:
         mesh: the scene's surface (object frame), a ``trimesh.Trimesh``.
@@ -72,6 +74,7 @@ class RoiPatch:
     """
 
     MAX_FACES = 300_000  # subdivision stops short of this many faces
+    LIFT_SPACINGS = 0.15  # height above the mesh, in surface spacings
 
     def __init__(self, mesh, points: np.ndarray, spacing: float) -> None:
         import trimesh
@@ -80,7 +83,7 @@ class RoiPatch:
         v = np.asarray(mesh.vertices, dtype=np.float64)
         f = np.asarray(mesh.faces, dtype=np.int64)
         area = float(mesh.area)
-        max_edge = max(2.0 * float(spacing), float(np.sqrt(4.0 * area / self.MAX_FACES)))
+        max_edge = max(1.5 * float(spacing), float(np.sqrt(4.0 * area / self.MAX_FACES)))
         longest = float(np.linalg.norm(v[f] - v[np.roll(f, 1, axis=1)], axis=2).max())
         if longest > max_edge:
             try:
@@ -88,8 +91,9 @@ class RoiPatch:
             except ValueError:  # needs more rounds than that: keep the mesh as it is
                 pass
         normals = trimesh.Trimesh(v, f, process=False).vertex_normals
-        # Above the mesh (no z-fighting) and below the points (lifted further in the studio).
-        self.vertices = (v + 0.3 * float(spacing) * normals).astype(np.float32)
+        # Above the mesh (no z-fighting) and below the dots (the studio lifts those by at least
+        # LIFT_SPACINGS spacings more).
+        self.vertices = (v + self.LIFT_SPACINGS * float(spacing) * normals).astype(np.float32)
         self.faces = f.astype(np.uint32)
         _, self.face_point = cKDTree(np.asarray(points, dtype=np.float64)).query(
             v[f].mean(axis=1), k=1

@@ -859,9 +859,10 @@ class Studio:
         self._units_dd.value = units if units in UNITS else "unitless"
         self._size_num.value = float(sc.scale)
         self._update_radius_slider()
-        if self.picker is not None:  # dots about as wide as the point spacing
+        if self.picker is not None:  # dots about as wide as the point spacing (viser's
+            # point_size is about a dot's radius)
             self._point_size.value = float(
-                np.clip(round(0.9 * self.picker.spacing, 3), 0.001, 0.03)
+                np.clip(round(0.45 * self.picker.spacing, 3), 0.001, 0.03)
             )
         self._source_dd.value = prepared.source.label
         self._rebind_runs(prepared)
@@ -1510,8 +1511,11 @@ class Studio:
         n = _opt(p.scene.normals)
         size = float(self._point_size.value)
         if n is not None:  # viser's point_size is about a dot's radius: lift dots by that much,
-            # so that none is half hidden in the mesh
-            pts = pts + max(0.002, size) * np.asarray(n, dtype=np.float32)
+            # so that none is half hidden in the mesh, and above the ROI patch
+            with self._lock:
+                sp = self.picker.surface_spacing if self.picker is not None else 0.0
+            lift = max(0.002, size, 2 * draw.RoiPatch.LIFT_SPACINGS * sp)
+            pts = pts + lift * np.asarray(n, dtype=np.float32)
         scene.add_point_cloud(
             "/scene/points",
             points=pts,
