@@ -181,12 +181,18 @@ def test_studio_in_browser(studio):
                 return bool(np.allclose(client.camera.position, eye, atol=1e-3))
 
             _wait(camera_is_set, 20, "the browser to take the camera pose", poll=0.0)
-            cam = CameraView.from_viser(client.camera)
-            np.testing.assert_allclose(cam.position, eye, atol=1e-3)
             # A point on the front of the pot's wall, a bit above the middle.
             target = np.array([center[0], center[1] + 0.1, pts[:, 2].max()])
-            hit = studio.picker.pick(*cam.ray(tuple(cam.project(target[None])[0][0])))
-            assert hit is not None and np.linalg.norm(hit.point - target) < 0.02
+
+            def camera_sees_target():
+                # The orientation may arrive a moment after the position (loaded machine).
+                c = CameraView.from_viser(client.camera)
+                h = studio.picker.pick(*c.ray(tuple(c.project(target[None])[0][0])))
+                ok = h is not None and np.linalg.norm(h.point - target) < 0.02
+                return (c, h) if ok else None
+
+            cam, hit = _wait(camera_sees_target, 10, "the camera to look at the pot's wall")
+            np.testing.assert_allclose(cam.position, eye, atol=1e-3)
             uv = cam.project(hit.point[None])[0][0]
             box = page.locator("canvas").first.bounding_box()
             x, y = box["x"] + uv[0] * box["width"], box["y"] + uv[1] * box["height"]
@@ -223,6 +229,11 @@ def test_studio_in_browser(studio):
             # Another tab: the brush sphere leaves this browser's scene, clicks do not paint.
             _wait(lambda: "/paint/cursor" not in _node_names(client.scene), 30, "no cursor")
             assert studio._tabs.get(client.client_id) == "Plan"
+            n_roi = studio.editor.n_painted
+            time.sleep(0.4)  # the viewer throttles clicks
+            page.mouse.click(x - 80, y)  # unpainted surface, but not the Paint tab
+            time.sleep(1.5)
+            assert studio.editor.n_painted == n_roi, "a click painted outside the Paint tab"
             page.get_by_role("button", name="Plan", exact=True).click()
             n0 = _wait(
                 lambda: _live_update_number(page) >= 1 and _live_update_number(page),
