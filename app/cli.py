@@ -92,6 +92,7 @@ PLAN_SETTING_OPTIONS = {
     "variant": "variant",
     "step_control": "step_control",
     "polish": "polish",
+    "polish_after": "polish_after",
     "repulsion_half_life": "repulsion_half_life",
     "stop_window": "stop_window",
     "stop_tol": "stop_tol",
@@ -191,6 +192,12 @@ def plan_parser() -> argparse.ArgumentParser:
         action=argparse.BooleanOptionalAction,
         help="tsvec: finish with independent damped Gauss-Newton steps once the particles "
         "stop interacting or stagnate (default: the variant's)",
+    )
+    p.add_argument(
+        "--polish-after",
+        type=float,
+        help="tsvec: start the polish at this fraction of --iters at the latest "
+        "(default: the variant's)",
     )
     p.add_argument(
         "--repulsion-half-life",

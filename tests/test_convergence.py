@@ -134,14 +134,16 @@ def test_robust_tsvec_never_raises_a_particle_above_its_start_and_converges(smal
         dict(kernel="timestep"),
         dict(step_control=False),
         dict(polish=False),
-        dict(repulsion_half_life=5.0),
+        dict(polish_after=0.1),
+        dict(repulsion_half_life=5.0, kernel_length=5.0),  # a kernel wide enough to interact
         dict(stop_window=5, stop_tol=0.2),
     ],
 )
 def test_each_switch_changes_the_result(small, switch):
     # τ = 1: long enough that some steps would raise V, so step control has work to do.
     base = PlanConfig.fast("tsvec", n_particles=4, iters=40, step=1.0)
-    ref = plan(small, base)
+    shared = {k: v for k, v in switch.items() if k == "kernel_length"}
+    ref = plan(small, dataclasses.replace(base, **shared))
     other = plan(small, dataclasses.replace(base, **switch))
     differs = (
         other.iterations != ref.iterations or np.abs(other.particles - ref.particles).max() > 1e-5

@@ -20,6 +20,7 @@ from ._io import load_mesh as load_mesh
 from ._io import save_colored_ply as save_colored_ply
 from ._metrics import trajectory_metrics as trajectory_metrics
 from ._plan import METHODS as METHODS
+from ._plan import PLAN_BOUNDS as PLAN_BOUNDS
 from ._plan import VARIANTS as VARIANTS
 from ._plan import PlanConfig as PlanConfig
 from ._plan import PlanResult as PlanResult

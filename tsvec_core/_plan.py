@@ -34,6 +34,26 @@ METHODS = ("tsvec", "se", "gn", "batch-gn", "lbfgs", "ipopt")
 PARTICLE_METHODS = ("tsvec", "se", "batch-gn")
 STEIN_METHODS = ("tsvec", "se")
 
+#: The one table of numeric bounds of :class:`PlanConfig`: name -> (lowest, highest, integer).
+#: ``validated()`` enforces it; the studio's widgets and the app's checks read it.
+PLAN_BOUNDS: dict[str, tuple[float, float, bool]] = {
+    "n_particles": (1, 1000, True),
+    "iters": (1, 1_000_000, True),
+    "seed": (0, 2**31 - 1, True),
+    "step": (1e-8, 10.0, False),
+    "kernel_length": (1e-6, 1e3, False),
+    "init_noise": (0.0, 1.0, False),
+    "damping": (0.0, 1e6, False),
+    "tol": (0.0, 1.0, False),
+    "report_every": (0.01, 60.0, False),
+    "time_limit": (0.1, 1e6, False),
+    "repulsion_half_life": (0.0, 1e9, False),
+    "polish_after": (0.0, 1.0, False),
+    "stop_window": (0, 1_000_000, True),
+    "stop_tol": (0.0, 1.0, False),
+    "kernel_rank": (1, 1000, True),
+}
+
 # The two TSVEC/SE update rules (docs/formulation.md, "Convergent TSVEC"). Step control and the
 # polish phase are TSVEC's (they need the Gauss–Newton preconditioner); SE keeps the plain SVGD
 # step and only takes the kernel and the stopping rule.
@@ -42,6 +62,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
         kernel="trajectory",
         step_control=True,
         polish=True,
+        polish_after=0.5,
         repulsion_half_life=0.0,
         stop_window=20,
         stop_tol=1e-3,
@@ -50,6 +71,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
         kernel="timestep",
         step_control=False,
         polish=False,
+        polish_after=0.5,
         repulsion_half_life=0.0,
         stop_window=0,
         stop_tol=1e-3,
@@ -100,6 +122,7 @@ class PlanConfig:
     kernel: str | None = None
     step_control: bool | None = None
     polish: bool | None = None
+    polish_after: float | None = None
     repulsion_half_life: float | None = None
     stop_window: int | None = None
     stop_tol: float | None = None
@@ -129,7 +152,8 @@ class PlanConfig:
         """Return a checked copy (single-trajectory methods get N = 1, no noise)."""
         _check_method(self.method)
 
-        def num(name, lo, hi, integer=False):
+        def num(name):
+            lo, hi, integer = PLAN_BOUNDS[name]
             v = getattr(self, name)
             ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
             if integer and ok:
@@ -138,17 +162,12 @@ class PlanConfig:
                 kind = "an integer" if integer else "a number"
                 raise TsvecInputError(f"{name}={v!r} must be {kind} in [{lo}, {hi}]")
 
-        num("n_particles", 1, 1000, True)
-        num("iters", 1, 1_000_000, True)
-        num("seed", 0, 2**31 - 1, True)
-        num("step", 1e-8, 10.0)
-        num("kernel_length", 1e-6, 1e3)
-        num("init_noise", 0.0, 1.0)
-        num("damping", 0.0, 1e6)
-        num("tol", 0.0, 1.0)
-        num("report_every", 0.01, 60.0)
+        for name in ("n_particles", "iters", "seed", "step", "kernel_length", "init_noise"):
+            num(name)
+        for name in ("damping", "tol", "report_every"):
+            num(name)
         if self.time_limit is not None:
-            num("time_limit", 0.1, 1e6)
+            num("time_limit")
         if self.precond not in ("structured", "exact"):
             raise TsvecInputError(f"precond={self.precond!r} must be 'structured' or 'exact'")
         if self.variant not in VARIANTS:
@@ -165,11 +184,10 @@ class PlanConfig:
         for flag in ("step_control", "polish"):
             if not isinstance(getattr(self, flag), bool):
                 raise TsvecInputError(f"{flag}={getattr(self, flag)!r} must be true or false")
-        num("repulsion_half_life", 0.0, 1e9)
-        num("stop_window", 0, 1_000_000, True)
-        num("stop_tol", 0.0, 1.0)
+        for name in ("repulsion_half_life", "polish_after", "stop_window", "stop_tol"):
+            num(name)
         if self.kernel_rank is not None:
-            num("kernel_rank", 1, 1000, True)
+            num("kernel_rank")
         if self.kernel_normalize not in ("mean", "sum"):
             raise TsvecInputError(f"kernel_normalize={self.kernel_normalize!r}: 'mean' or 'sum'")
         if self.ipopt_hessian not in ("limited-memory", "exact"):
@@ -318,6 +336,7 @@ def stein_params(config: PlanConfig) -> SteinParams:
         step_control=bool(config.step_control),
         repulsion_half_life=float(config.repulsion_half_life),
         polish=bool(config.polish),
+        polish_at=int(round(float(config.polish_after) * config.iters)),
         stop_window=int(config.stop_window),
         stop_tol=float(config.stop_tol),
         gn=GNParams(damping=config.damping, tol=config.tol),

@@ -78,7 +78,8 @@ class SteinParams:
     damping_max: float | jax.Array = 1e4
     repulsion_half_life: float | jax.Array = 0.0  # iterations; 0 = constant β = 1
     polish: jdc.Static[bool] = False
-    polish_interaction: float | jax.Array = 1e-3
+    polish_interaction: float | jax.Array = 0.0  # > 0: also polish once max k_ij is below
+    polish_at: int | jax.Array = 0  # > 0: polish from this iteration on at the latest
     stop_window: int | jax.Array = 0  # 0 = run to the cap (the paper)
     stop_tol: float | jax.Array = 1e-3
     gn: GNParams = GNParams()
@@ -297,8 +298,9 @@ def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> Stei
     stagnated = check & (rel < params.stop_tol)
     V_ref = jnp.where(check, best, s.V_ref)
     if params.polish:
-        separated = (s.phase == 0) & (s.interaction < params.polish_interaction)
-        to_polish = (s.phase == 0) & (stagnated | separated)
+        separated = s.interaction < params.polish_interaction
+        due = (params.polish_at > 0) & (it >= params.polish_at)
+        to_polish = (s.phase == 0) & (stagnated | separated | due)
         finished = (s.phase == 1) & (stagnated | jnp.all(s.gn_done))
         phase = jnp.where(to_polish, 1, s.phase)
         # Polish starts from the Stein phase's damping, a fresh GN stopping state.
