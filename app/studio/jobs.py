@@ -19,16 +19,34 @@ from tsvec_core._errors import TsvecInputError
 from .catalog import SceneSource
 from .worker import JobContext
 
-PLAN_PARAM_LIMITS = {
-    # name: (min, max) -- checked before anything is compiled, so a typo cannot exhaust memory.
+# The studio's own caps, tighter than the core's bounds where memory or time is at stake: checked
+# before anything is compiled, so a typo cannot exhaust memory. The limits used are these caps
+# intersected with the core's one table (tsvec_core.PLAN_BOUNDS); "steps" is the problem's T.
+_STUDIO_CAPS = {
     "n_particles": (1, 512),
     "iters": (1, 100_000),
     "steps": (3, 2000),
     "kernel_length": (1e-6, 10.0),
-    "step": (1e-8, 100.0),
+    "step": (1e-8, 10.0),
     "report_every": (0.05, 60.0),
     "init_noise": (0.0, 1.0),
 }
+
+
+def _limits() -> dict[str, tuple[float, float]]:
+    from tsvec_core import PLAN_BOUNDS
+
+    out = {}
+    for name, (lo, hi) in _STUDIO_CAPS.items():
+        if name in PLAN_BOUNDS:
+            clo, chi, _ = PLAN_BOUNDS[name]
+            lo, hi = max(lo, clo), min(hi, chi)
+        out[name] = (lo, hi)
+    return out
+
+
+#: name -> (min, max) of every Plan-tab number: the validation and the widgets read this.
+PLAN_PARAM_LIMITS = _limits()
 # Particles × waypoints bound the planner's memory (the ergodic term evaluates every eigenfunction
 # at every waypoint of every particle): 100 000 poses is 5× the paper's 100 × 200.
 MAX_POSES = 100_000

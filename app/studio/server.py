@@ -57,6 +57,7 @@ from .catalog import (
 from .fields import FieldError, Rule, check_value, plan_field_rule, scene_field_rule, weight_rule
 from .fields import show as show_value
 from .jobs import (
+    PLAN_PARAM_LIMITS,
     LiveSnapshot,
     PlanRequest,
     PreparedScene,
@@ -438,11 +439,16 @@ class Studio:
             self._method_dd = gui.add_dropdown("Method", self._methods, initial_value="tsvec")
             self._preset = gui.add_button_group("Preset", tuple(PRESET_LABELS.values()))
             self._preset_md = gui.add_markdown("")
-            self._n_particles = gui.add_number("Particles", 8, min=1, max=512, step=1)
-            self._iters = gui.add_number("Iterations", 100, min=1, max=100_000, step=10)
-            self._steps = gui.add_number("Steps T", defaults.steps(), min=3, max=2000, step=10)
-            self._kernel = gui.add_number("Kernel length", 0.05, min=1e-6, max=10.0, step=0.005)
-            self._step = gui.add_number("Step size", 0.1, min=1e-8, max=100.0, step=0.01)
+
+            def lim(name: str) -> dict[str, float]:  # the core's bounds in the studio's caps
+                lo, hi = PLAN_PARAM_LIMITS[name]
+                return {"min": lo, "max": hi}
+
+            self._n_particles = gui.add_number("Particles", 8, **lim("n_particles"), step=1)
+            self._iters = gui.add_number("Iterations", 100, **lim("iters"), step=10)
+            self._steps = gui.add_number("Steps T", defaults.steps(), **lim("steps"), step=10)
+            self._kernel = gui.add_number("Kernel length", 0.05, **lim("kernel_length"), step=0.005)
+            self._step = gui.add_number("Step size", 0.1, **lim("step"), step=0.01)
             self._seed = gui.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
             with gui.add_folder("Weights", expand_by_default=False):
                 self._w = {
