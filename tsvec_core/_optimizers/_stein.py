@@ -50,6 +50,8 @@ Cholesky-solves it: use it to check the approximation (see docs/optimizers.md fo
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import jax_dataclasses as jdc
@@ -245,18 +247,7 @@ def _stein_phase(problem: Problem, state: SteinState, params: SteinParams) -> St
         mu = jnp.clip(mu, params.damping, params.damping_max)
     else:
         X_new, V_new, mu = X_try, V_try, state.mu
-    return SteinState(
-        X=X_new,
-        V=V_new,
-        mu=mu,
-        it=state.it,
-        phase=state.phase,
-        done=state.done,
-        best_V=state.best_V,
-        V_ref=state.V_ref,
-        gn_done=state.gn_done,
-        interaction=jnp.max(k_other),
-    )
+    return dataclasses.replace(state, X=X_new, V=V_new, mu=mu, interaction=jnp.max(k_other))
 
 
 def _polish_phase(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
@@ -265,18 +256,7 @@ def _polish_phase(problem: Problem, state: SteinState, params: SteinParams) -> S
         (state.X, state.V, state.mu, state.gn_done, jnp.zeros_like(state.V, jnp.int32)),
         batch_size=MAP_BATCH,
     )
-    return SteinState(
-        X=X,
-        V=V,
-        mu=mu,
-        it=state.it,
-        phase=state.phase,
-        done=state.done,
-        best_V=state.best_V,
-        V_ref=state.V_ref,
-        gn_done=done,
-        interaction=state.interaction,
-    )
+    return dataclasses.replace(state, X=X, V=V, mu=mu, gn_done=done)
 
 
 def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
@@ -308,17 +288,14 @@ def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> Stei
         V_ref = jnp.where(to_polish, best, V_ref)
     else:
         finished, phase, gn_done = stagnated, s.phase, s.gn_done
-    return SteinState(
-        X=s.X,
-        V=s.V,
-        mu=s.mu,
+    return dataclasses.replace(
+        s,
         it=it,
         phase=phase.astype(jnp.int32),
         done=s.done | finished,
         best_V=best,
         V_ref=V_ref,
         gn_done=gn_done,
-        interaction=s.interaction,
     )
 
 
