@@ -64,8 +64,10 @@ class RoiPatch:
     painted, slightly above the mesh (dots alone leave the surface showing between them).
 
     Faces with an edge longer than 1.5 surface spacings are subdivided once, at construction:
-    a coarse mesh (a 12-triangle box) still gets a patch the size of the brush, and long thin
-    triangles (the pot's wall) do not stick out of the patch as spikes.
+    a coarse mesh (a 12-triangle box) still gets a patch the size of the brush, and the long
+    thin triangles of the pot's wall do not show as a sawtooth along the patch's edge (at 3
+    spacings they do; the price: half the 20000-point pot painted is 2.3 MB of patch per
+    stroke instead of 0.75 MB).
 
     Args:
         mesh: the scene's surface (object frame), a ``trimesh.Trimesh``.
