@@ -466,7 +466,10 @@ def test_bad_gui_values_via_websocket(studio):
         assert any("Seed: 1e+300 is outside [0, 2147483647]; kept" in b for b in bodies), bodies
         assert any("Units: 'furlong' is not one of" in b for b in bodies)
         assert any("Longest side: 1e+308 is outside [1e-09, 1e+06]" in b for b in bodies), bodies
-        assert any("Step size: step=50.0 must be a number in" in b for b in bodies), bodies
+        # The widget's range is the core's bound (PLAN_BOUNDS within the studio's caps).
+        assert any(b.startswith("Step size: 50") and "outside [1e-08, 10]" in b for b in bodies), (
+            bodies
+        )
         assert len(bystander.notifications) == n_by0, "the other browser was told"
         # A new browser gets the full state; health is fine; a valid value is echoed.
         newcomer = ViserWsClient(studio.port)
