@@ -254,3 +254,23 @@ def test_mesh_with_sign_term(tmp_path):
     # Reached: 2.9e-4 and 0.45°.
     assert rep.mean_abs_surface < 1.5e-3 and rep.mean_normal_angle_deg < 1.5, rep
     assert float(F1(model, jnp.full((3,), 0.5))) < -0.2
+
+
+def test_training_reports_chunks_and_can_be_cancelled(sphere_fit, tmp_path):
+    """``on_chunk`` sees the steps done; an exception from it stops training, caches nothing."""
+    p, n, _, _, _ = sphere_fit
+    cfg = dataclasses.replace(TINY, steps=12, chunk=4)
+    seen = []
+    train_sdf(p, n, cfg, cache_dir=tmp_path / "a", on_chunk=lambda d, t: seen.append((d, t)))
+    assert seen == [(4, 12), (8, 12), (12, 12)]
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_first(done, total):
+        if done >= 4:
+            raise Stop()
+
+    with pytest.raises(Stop):
+        train_sdf(p, n, cfg, cache_dir=tmp_path / "b", on_chunk=stop_after_first)
+    assert not list((tmp_path / "b").glob("sdf-*.npz"))  # nothing cached

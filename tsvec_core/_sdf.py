@@ -35,6 +35,7 @@ import math
 import os
 import time
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -381,6 +382,7 @@ def train_sdf(
     *,
     cache_dir: str | os.PathLike | None = None,
     mesh: Any | None = None,
+    on_chunk: Callable[[int, int], None] | None = None,
 ) -> tuple[SdfModel, SdfReport]:
     """Fit the neural SDF to a surface, or load it from the cache.
 
@@ -395,6 +397,9 @@ def train_sdf(
         mesh: optional ``trimesh.Trimesh`` in the object frame. Training then uses
             ``n_train_points`` fresh area-uniform samples with exact face normals, and (if
             ``config.sign_weight > 0`` and the mesh is watertight) inside/outside supervision.
+        on_chunk: called as ``on_chunk(steps_done, steps_total)`` after every jitted chunk of
+            training steps: progress, and cancellation (an exception it raises stops the
+            training and propagates; nothing is cached).
 
     Returns:
         ``(model, report)``.
@@ -444,7 +449,7 @@ def train_sdf(
         sgn_pts = np.zeros((1, 3), np.float32)
         sgn = np.ones((1,), np.float32)
 
-    model = _train(tr_p, tr_n, sgn_pts, sgn, config, use_sign)
+    model = _train(tr_p, tr_n, sgn_pts, sgn, config, use_sign, on_chunk)
     train_seconds = time.perf_counter() - t0
     mean_abs, mean_ang = sdf_fit_report(model, ho_p, ho_n)
     rep = SdfReport(
@@ -480,14 +485,19 @@ def _train(
     sgn: np.ndarray,
     config: SdfConfig,
     use_sign: bool,
+    on_chunk: Callable[[int, int], None] | None = None,
 ) -> SdfModel:
     model = _init_model(config.seed, config.width, config.depth)
     opt, run_chunk = _compiled_trainer(dataclasses.replace(config, seed=0), use_sign)
     opt_state = jax.jit(opt.init)(model)
     data = tuple(jnp.asarray(a) for a in (tr_p, tr_n, sgn_pts, sgn))
     base_key = jax.random.PRNGKey(config.seed)
-    for s in range(0, config.steps, _chunk_len(config)):
+    n = _chunk_len(config)
+    for s in range(0, config.steps, n):
         model, opt_state, _ = run_chunk(model, opt_state, np.int32(s), base_key, data)
+        if on_chunk is not None:
+            jax.block_until_ready(model)
+            on_chunk(min(s + n, int(config.steps)), int(config.steps))
     return jax.block_until_ready(model)
 
 

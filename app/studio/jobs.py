@@ -261,8 +261,19 @@ def train_scene_sdf(
         raise TsvecInputError(
             f"scene '{scene.name}' has no normals and no mesh: the SDF cannot be trained"
         )
+
+    def on_chunk(done: int, total: int) -> None:
+        # Cancel (a newer Load, shutdown) stops the training between chunks: nothing is cached.
+        ctx.check_cancelled()
+        ctx.progress(f"Training the neural SDF: step {done} / {total} (cached afterwards)…")
+
     sdf, report = train_sdf(
-        scene.points, normals, sdf_config, cache_dir=cache_dir, mesh=getattr(scene, "mesh", None)
+        scene.points,
+        normals,
+        sdf_config,
+        cache_dir=cache_dir,
+        mesh=getattr(scene, "mesh", None),
+        on_chunk=on_chunk,
     )
     return dataclasses.replace(
         prepared, sdf=sdf, sdf_report=report, sdf_seconds=time.monotonic() - t0
