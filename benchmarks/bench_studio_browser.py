@@ -95,6 +95,7 @@ def main() -> int:
                 uv = cam.project(p3[None])[0][0]
                 page.mouse.click(box["x"] + uv[0] * box["width"], box["y"] + uv[1] * box["height"])
                 time.sleep(0.5)  # the viewer throttles clicks
+            time.sleep(2.0)  # the last dabs' callbacks
             n_roi = int(studio.editor.n_painted)
             page.screenshot(path=str(shots / "paint.png"))
             print(f"painted {n_roi} points with {a.dabs} dabs of the default brush")
