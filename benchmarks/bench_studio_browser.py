@@ -25,7 +25,6 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-CHROMIUM = os.environ.get("TSVEC_CHROMIUM", "/usr/bin/chromium")
 
 
 def _wait(cond, timeout: float, what: str, poll: float = 0.1):
@@ -46,6 +45,9 @@ def main() -> int:
     import numpy as np
     from playwright.sync_api import sync_playwright
 
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from _chromium import launch  # the tests' one way to start Debian's chromium
+
     from app.studio.painting import CameraView
     from app.studio.server import Studio, StudioOptions
 
@@ -59,15 +61,7 @@ def main() -> int:
         _wait(studio.wait_scene_ready, 900, "the default scene")
         print(f"scene ready after {time.monotonic() - t0:.1f} s (load {os.getloadavg()[0]:.1f})")
         with sync_playwright() as p:
-            ctx = p.chromium.launch_persistent_context(
-                tmp,
-                executable_path=CHROMIUM,
-                headless=True,
-                args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                      "--no-first-run", "--disable-background-networking",
-                      "--disable-component-update", "--disable-sync"],
-                viewport={"width": 1280, "height": 800},
-            )  # fmt: skip
+            ctx = launch(p, tmp, viewport={"width": 1280, "height": 800})
             page = ctx.new_page()
             page.goto(studio.url)
             page.get_by_role("button", name="Load scene").wait_for(timeout=60_000)

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _chromium import CHROMIUM, launch
 
 REPO = Path(__file__).resolve().parents[1]
-CHROMIUM = os.environ.get("TSVEC_CHROMIUM", "/usr/bin/chromium")
 ARTIFACTS = REPO / "artifacts"
 DOCS_SHOTS = os.environ.get("TSVEC_DOCS_SCREENSHOTS") == "1"
 
@@ -72,25 +72,7 @@ def studio(tmp_path_factory):
 
 
 def _launch(p, tmp):
-    args = [
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-    ]
-    # playwright takes the profile folder as an argument (it refuses --user-data-dir in args).
-    return p.chromium.launch_persistent_context(
-        tmp,
-        executable_path=CHROMIUM,
-        headless=True,
-        args=args,
-        viewport={"width": 1280, "height": 800},
-        accept_downloads=True,
-    )
+    return launch(p, tmp, viewport={"width": 1280, "height": 800}, accept_downloads=True)
 
 
 def _node_names(scene) -> set[str]:

@@ -179,12 +179,11 @@ def test_real_browser_token_cookie_and_cross_origin_page(studio, tmp_path):
     of session state) cannot open the studio's websocket, although the browser would send the
     cookie (same site), because its Origin is foreign."""
     import http.server
-    import os
 
     import viser
+    from _chromium import launch
     from playwright.sync_api import sync_playwright
 
-    chromium = os.environ.get("TSVEC_CHROMIUM", "/usr/bin/chromium")
     evil_html = f"""<html><body><script>
       window.result = {{opened: false, bytes: 0, closed: false}};
       const ws = new WebSocket("ws://127.0.0.1:{studio.port}", ["viser-v{viser.__version__}"]);
@@ -205,21 +204,9 @@ def test_real_browser_token_cookie_and_cross_origin_page(studio, tmp_path):
 
     evil = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
     threading.Thread(target=evil.serve_forever, daemon=True).start()
-    args = [
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-    ]
     try:
         with sync_playwright() as p:
-            ctx = p.chromium.launch_persistent_context(
-                str(tmp_path / "profile"), executable_path=chromium, headless=True, args=args
-            )
+            ctx = launch(p, str(tmp_path / "profile"))
             page = ctx.new_page()
             page.goto(studio.access_url)
             assert "token" not in page.url  # redirected without it
