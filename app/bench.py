@@ -71,6 +71,7 @@ def core_method(method: str) -> str:
     """The tsvec_core method behind a benchmark entry (``tsvec-paper`` -> ``tsvec``)."""
     return BENCH_VARIANTS[method][0] if method in BENCH_VARIANTS else method
 
+
 TERMS = ("V_s", "V_a", "V_f", "V_e", "V")
 COVERAGE = (
     "roi_covered_fraction",

@@ -285,8 +285,7 @@ def serve_main(argv: list[str] | None = None) -> int:
     import dataclasses
 
     from app.studio.server import Studio, StudioOptions
-    from tsvec_core._scene import SceneConfig
-    from tsvec_core._sdf import SdfConfig
+    from tsvec_core import SceneConfig, SdfConfig
 
     scene_cfg = SceneConfig()
     if args.points:

@@ -14,9 +14,11 @@ from ._energy import gradient as gradient
 from ._energy import linearize as linearize
 from ._errors import TsvecInputError as TsvecInputError
 from ._io import ColoredCloud as ColoredCloud
+from ._io import check_declared_counts as check_declared_counts
 from ._io import load_any as load_any
 from ._io import load_colored_ply as load_colored_ply
 from ._io import load_mesh as load_mesh
+from ._io import precheck_upload as precheck_upload
 from ._io import save_colored_ply as save_colored_ply
 from ._metrics import trajectory_metrics as trajectory_metrics
 from ._plan import METHODS as METHODS
@@ -48,5 +50,9 @@ from ._sdf import train_sdf as train_sdf
 from ._trajectory_io import TrajectoryFile as TrajectoryFile
 from ._trajectory_io import load_trajectory as load_trajectory
 from ._trajectory_io import make_trajectory as make_trajectory
+from ._trajectory_io import mesh_to_object as mesh_to_object
+from ._trajectory_io import object_to_mesh as object_to_mesh
 from ._trajectory_io import save_trajectory as save_trajectory
+from ._trajectory_io import to_jsonable as to_jsonable
 from ._trajectory_io import trajectory_bytes as trajectory_bytes
+from ._trajectory_io import utc_now as utc_now

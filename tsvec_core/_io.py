@@ -555,7 +555,7 @@ def load_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
     return mesh
 
 
-def _precheck_upload(path: str | os.PathLike) -> None:
+def precheck_upload(path: str | os.PathLike) -> None:
     """The header-level checks of :func:`load_any` alone (declared counts, sizes), without
     parsing the body: the studio runs them before handing a file to a child parser."""
     p = _check_file(path)
@@ -568,6 +568,46 @@ def _precheck_upload(path: str | os.PathLike) -> None:
         _read_ply_header(p)
     else:
         _precheck_mesh_file(p, ext)
+
+
+def check_declared_counts(path: str | os.PathLike, what: str) -> None:
+    """Text formats that declare their sizes (OFF, ASCII PLY) must hold that many data lines:
+    trimesh silently keeps the part of a truncated file that is there. ``what`` names the file
+    in the message (the caller's name for it, never a server path)."""
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in (".off", ".ply"):
+        return
+    data = path.read_bytes()
+    need = None
+    if ext == ".ply":
+        header = _parse_ply_header(path, data)
+        if header.fmt != "ascii":
+            return
+        body = data[header.body_offset :].decode("ascii", errors="replace").splitlines()
+        need = sum(e.count for e in header.elements)
+    else:
+        lines = [
+            ln.split("#", 1)[0].strip()
+            for ln in data.decode("ascii", errors="replace").splitlines()
+        ]
+        lines = [ln for ln in lines if ln]
+        if not lines or not lines[0].upper().endswith("OFF"):
+            return
+        head = lines[0][:-3].split() if len(lines[0]) > 3 else []
+        rest = lines[1:]
+        if not head and rest:
+            head, rest = rest[0].split(), rest[1:]
+        try:
+            need = int(head[0]) + int(head[1])
+        except (IndexError, ValueError):
+            return
+        body = rest
+    have = sum(1 for ln in body if ln.strip())
+    if need is not None and have < need:
+        raise TsvecInputError(
+            f"{what}: truncated file: its header declares {need} data lines, {have} are present"
+        )
 
 
 def load_any(

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tsvec_core._errors import TsvecInputError
+from tsvec_core import TsvecInputError
 
 from ._ik import IkResult
 from ._placement import Placement

@@ -27,7 +27,7 @@ import mink
 import mujoco
 import numpy as np
 
-from tsvec_core._errors import TsvecInputError
+from tsvec_core import TsvecInputError
 
 from ._model import OBJECT_GEOM, TABLE_GEOM, PandaModel, _quat_to_mat, collision_points
 

@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 import trimesh
 
-from tsvec_core._errors import TsvecInputError
+from tsvec_core import TsvecInputError
 
 ASSET_DIR = Path(__file__).resolve().parents[1] / "assets" / "franka_emika_panda"
 PANDA_XML = ASSET_DIR / "panda_nohand.xml"

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tsvec_core._errors import TsvecInputError
+from tsvec_core import TsvecInputError
 
 from ._model import _mat_to_quat, _quat_to_mat
 

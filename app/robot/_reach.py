@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tsvec_core._errors import TsvecInputError
+from tsvec_core import TsvecInputError
 
 from ._ik import IkConfig, IkResult, solve_ik
 from ._model import PandaModel, _quat_to_mat

@@ -12,8 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tsvec_core._errors import TsvecInputError
-from tsvec_core._trajectory_io import load_trajectory
+from tsvec_core import TsvecInputError, load_trajectory
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from tsvec_core._errors import TsvecInputError
+from tsvec_core import TsvecInputError
 
 from ._ik import IkResult
 from ._model import PandaModel, load_panda

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tsvec_core._errors import TsvecInputError
+from tsvec_core import TsvecInputError
 
 
 class _Parser(argparse.ArgumentParser):

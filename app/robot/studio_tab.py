@@ -44,7 +44,7 @@ import numpy as np
 import trimesh
 import viser
 
-from tsvec_core._errors import TsvecInputError
+from tsvec_core import TsvecInputError
 
 from ._export import export_joint_csv, export_joint_json
 from ._ik import IkConfig, IkResult
@@ -143,7 +143,7 @@ def robot_object(prepared: Any) -> RobotObject | None:
 def run_poses_mesh(run: Any, obj: RobotObject) -> np.ndarray:
     """A studio run's best trajectory as planner rows (T, 7) ``[x,y,z,qw,qx,qy,qz]`` in the
     mesh frame and units (what :func:`app.robot.replay_ik` takes)."""
-    from tsvec_core._trajectory_io import object_to_mesh
+    from tsvec_core import object_to_mesh
 
     rows = object_to_mesh(np.asarray(run.best_poses, float), obj.offset, obj.scale)
     n = np.linalg.norm(rows[:, 3:], axis=1, keepdims=True)

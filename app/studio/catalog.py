@@ -20,7 +20,7 @@ import uuid
 from pathlib import Path
 from typing import Literal
 
-from tsvec_core._errors import TsvecInputError
+from tsvec_core import TsvecInputError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 # ``$TSVEC_STATIC_MESHES`` points the studio at another folder of meshes with an index.json.

@@ -24,7 +24,7 @@ from typing import Any
 
 import viser
 
-from tsvec_core._errors import TsvecInputError
+from tsvec_core import TsvecInputError
 
 MAX_TEXT = 10_000
 
@@ -128,7 +128,7 @@ def check_value(handle: Any, value: Any, rule: Rule | None = None) -> Any:
 def plan_field_rule(name: str, method: Callable[[], str]) -> Rule:
     """A Plan-tab field checked by the core's ``PlanConfig.validated`` (for the method chosen
     now) and the studio's caps (``jobs.PLAN_PARAM_LIMITS``)."""
-    from tsvec_core._plan import METHODS, PlanConfig
+    from tsvec_core import METHODS, PlanConfig
 
     from .jobs import PLAN_PARAM_LIMITS
 
@@ -145,7 +145,7 @@ def plan_field_rule(name: str, method: Callable[[], str]) -> Rule:
 
 def weight_rule(name: str) -> Rule:
     """An energy weight checked by the core's ``Weights.validate``."""
-    from tsvec_core._problem import Weights
+    from tsvec_core import Weights
 
     return Rule(check=lambda v: Weights(**{name: v}).validate())
 
@@ -153,8 +153,7 @@ def weight_rule(name: str) -> Rule:
 def scene_field_rule(name: str) -> Rule:
     """A Preparation field checked by ``SceneConfig`` (points, eigenfunctions) or
     ``SdfConfig`` (steps), plus the widget's bounds."""
-    from tsvec_core._scene import SceneConfig
-    from tsvec_core._sdf import SdfConfig
+    from tsvec_core import SceneConfig, SdfConfig
 
     def check(v: Any) -> None:
         if name == "sdf_steps":

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from tsvec_core._errors import TsvecInputError
+from tsvec_core import TsvecInputError
 
 from .catalog import SceneSource
 from .worker import JobContext
@@ -169,9 +169,7 @@ def load_scene(
         except Cancelled:
             ctx.check_cancelled()
             raise
-    from tsvec_core import prepare_scene
-    from tsvec_core._io import load_any
-    from tsvec_core._scene import load_benchmark_scene, scene_from_mesh
+    from tsvec_core import load_any, load_benchmark_scene, prepare_scene, scene_from_mesh
 
     t0 = time.monotonic()
     if source.kind == "benchmark":
@@ -251,7 +249,7 @@ def train_scene_sdf(
     ctx: JobContext, prepared: PreparedScene, *, sdf_config: Any, cache_dir: Path
 ) -> PreparedScene:
     """Fit (or load from the cache) the neural SDF of a prepared scene."""
-    from tsvec_core._sdf import train_sdf
+    from tsvec_core import train_sdf
 
     scene = prepared.scene
     ctx.progress(f"Training the neural SDF ({sdf_config.steps} steps; cached afterwards)…")
@@ -285,8 +283,7 @@ def train_scene_sdf(
 
 def validate_request(req: PlanRequest, n_points: int) -> None:
     """Reject bad parameters with a message naming the parameter (before any JAX work)."""
-    from tsvec_core._plan import METHODS
-    from tsvec_core._problem import Weights
+    from tsvec_core import METHODS, Weights
 
     if req.method not in METHODS:
         raise TsvecInputError(f"method '{req.method}' is not one of {', '.join(METHODS)}")
@@ -323,7 +320,7 @@ def validate_request(req: PlanRequest, n_points: int) -> None:
 
 def plan_config(req: PlanRequest) -> Any:
     """The core's PlanConfig for a request (fields the request does not set keep defaults)."""
-    from tsvec_core._plan import PlanConfig
+    from tsvec_core import PlanConfig
 
     return PlanConfig.fast(
         req.method,
@@ -369,8 +366,7 @@ def run_plan(
     publish: Any,
 ) -> RunRecord:
     """Build the problem, run ``plan()`` streaming snapshots to ``publish``, compute metrics."""
-    from tsvec_core._plan import plan
-    from tsvec_core._problem import Weights, make_problem
+    from tsvec_core import Weights, make_problem, plan
 
     validate_request(req, len(prepared.scene.points))
     if prepared.sdf is None:
@@ -452,8 +448,7 @@ def run_plan(
 
 def warm_up(ctx: JobContext, prepared: PreparedScene, req: PlanRequest) -> float:
     """Compile the planner for the current shapes with one chunk on a throw-away ROI."""
-    from tsvec_core._plan import plan
-    from tsvec_core._problem import Weights, make_problem
+    from tsvec_core import Weights, make_problem, plan
 
     t0 = time.monotonic()
     pts = np.asarray(prepared.scene.points)

@@ -35,7 +35,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from tsvec_core._errors import TsvecInputError  # noqa: E402
+from tsvec_core import TsvecInputError  # noqa: E402
 
 PARSED_SUFFIX = ".parsed.npz"
 _REFUSED = 3  # exit code: TsvecInputError (message on stderr's last line)
@@ -108,7 +108,7 @@ def load_parsed(path: Path) -> tuple[Any, Any]:
     """``(mesh, None)`` or ``(None, cloud)`` from a ``.parsed.npz`` written by the child."""
     import trimesh
 
-    from tsvec_core._io import ColoredCloud
+    from tsvec_core import ColoredCloud
 
     with np.load(path, allow_pickle=False) as z:
         kind = str(z["kind"])
@@ -126,13 +126,13 @@ def load_upload(path: Path) -> tuple[Any, Any]:
             return load_parsed(pp)
         except (OSError, KeyError, ValueError):
             pp.unlink(missing_ok=True)  # damaged: parse the file itself
-    from tsvec_core._io import load_any
+    from tsvec_core import load_any
 
     return load_any(path)
 
 
 def main(argv: list[str]) -> int:
-    from tsvec_core._io import load_any
+    from tsvec_core import load_any
 
     src, out = Path(argv[0]), Path(argv[1])
     try:

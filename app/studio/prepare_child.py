@@ -36,7 +36,7 @@ from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
-from tsvec_core._errors import TsvecInputError  # noqa: E402
+from tsvec_core import TsvecInputError  # noqa: E402
 
 _REFUSED = 3
 
@@ -130,7 +130,7 @@ class _Ctx:
 
 
 def main(argv: list[str]) -> int:
-    from tsvec_core._scene import SceneConfig
+    from tsvec_core import SceneConfig
 
     from .catalog import SceneSource
     from .jobs import load_scene

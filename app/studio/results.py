@@ -46,8 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from tsvec_core._errors import TsvecInputError
-from tsvec_core._trajectory_io import to_jsonable, utc_now
+from tsvec_core import TsvecInputError, to_jsonable, utc_now
 
 log = logging.getLogger("tsvec.studio.results")
 
@@ -367,8 +366,7 @@ def run_files(run: Any, scene: Any, source: Any = None) -> tuple[dict[str, bytes
     """
     import tempfile
 
-    from tsvec_core._io import save_colored_ply
-    from tsvec_core._trajectory_io import make_trajectory, trajectory_bytes
+    from tsvec_core import make_trajectory, save_colored_ply, trajectory_bytes
 
     from .jobs import plan_config
 

@@ -38,8 +38,7 @@ import numpy as np
 import viser
 
 from app import defaults
-from tsvec_core import VARIANTS
-from tsvec_core._errors import TsvecInputError
+from tsvec_core import VARIANTS, TsvecInputError
 
 from . import draw
 from .access import AccessPolicy
@@ -193,8 +192,7 @@ class Studio:
         for d in (self.cache_dir, self.upload_dir):
             d.mkdir(parents=True, exist_ok=True)
 
-        from tsvec_core._scene import SceneConfig
-        from tsvec_core._sdf import SdfConfig
+        from tsvec_core import SceneConfig, SdfConfig
 
         self.scene_config = options.scene_config or SceneConfig()
         self.sdf_config = options.sdf_config or SdfConfig()
@@ -355,8 +353,7 @@ class Studio:
     # ===================================================================== GUI layout =========
     def _build_gui(self) -> None:
         gui = self.server.gui
-        from tsvec_core._plan import METHODS
-        from tsvec_core._problem import Weights
+        from tsvec_core import METHODS, Weights
 
         self._methods = tuple(METHODS)
         self._status_md = gui.add_markdown("**tsvec studio** — starting…")
@@ -1107,7 +1104,7 @@ class Studio:
     def import_roi(self, filename: str, content: bytes) -> int:
         """What "Import ROI" does: read a colored PLY and carry its ROI onto the scene's points
         (undoable). Returns the number of ROI points."""
-        from tsvec_core._io import load_colored_ply
+        from tsvec_core import load_colored_ply
 
         with self._lock:
             p, editor = self.prepared, self.editor
@@ -1147,7 +1144,7 @@ class Studio:
     def roi_file(self) -> tuple[str, bytes]:
         """``(file name, bytes)`` of the current ROI as a benchmark-format colored PLY (mesh
         frame and units)."""
-        from tsvec_core._io import save_colored_ply
+        from tsvec_core import save_colored_ply
 
         with self._lock:
             p, editor = self.prepared, self.editor
@@ -1729,7 +1726,7 @@ class Studio:
 
     def trajectory_file(self, run: RunRecord, fmt: str) -> tuple[str, bytes]:
         """``(file name, bytes)`` of a run's trajectory in ``json`` | ``csv`` | ``npz``."""
-        from tsvec_core._trajectory_io import make_trajectory, trajectory_bytes
+        from tsvec_core import make_trajectory, trajectory_bytes
 
         if fmt not in TRAJECTORY_FORMATS:
             raise TsvecInputError(f"format '{fmt}' is not one of {', '.join(TRAJECTORY_FORMATS)}")
@@ -1737,7 +1734,7 @@ class Studio:
             p = self.prepared
             meta = dict(self._run_meta.get(run.run_id, {}))
         if run.result is None:  # restored from the results folder
-            from tsvec_core._trajectory_io import load_trajectory
+            from tsvec_core import load_trajectory
 
             if self.results is None or not meta.get("result_id"):
                 raise TsvecInputError("this run has no stored trajectory")
@@ -2182,18 +2179,18 @@ def _check_parses(path: Path, shown: str, child: StudioOptions | None = None):
     """Parse an uploaded mesh / colored cloud (``(mesh, None)`` or ``(None, cloud)``); on
     failure delete it and raise a clean error. With ``child`` (the options giving its limits)
     the file is parsed in a child process (app/studio/parse_child.py)."""
-    from tsvec_core._io import _precheck_upload, load_any
+    from tsvec_core import check_declared_counts, load_any, precheck_upload
 
     what = f"upload '{shown}'"
     try:
         if child is None:
             loaded = _user_errors(load_any, path, what)
         else:
-            _user_errors(_precheck_upload, path, what)  # header checks: no child for those
+            _user_errors(precheck_upload, path, what)  # header checks: no child for those
             out = parse_in_child(path, shown=what, timeout_s=child.parse_timeout_s,
                                  memory_mb=child.parse_memory_mb)  # fmt: skip
             loaded = load_parsed(out)
-        _check_declared_counts(path, what)
+        check_declared_counts(path, what)
     except BaseException:
         _delete_upload(path)
         raise
@@ -2221,46 +2218,6 @@ def _delete_upload(path: Path) -> None:
     """Remove an upload and what its parse left beside it."""
     path.unlink(missing_ok=True)
     parsed_path(path).unlink(missing_ok=True)
-
-
-def _check_declared_counts(path: Path, what: str) -> None:
-    """Text formats that declare their sizes (OFF, ASCII PLY) must hold that many data lines:
-    trimesh silently keeps the part of a truncated file that is there."""
-    ext = path.suffix.lower()
-    if ext not in (".off", ".ply"):
-        return
-    data = path.read_bytes()
-    need = None
-    if ext == ".ply":
-        from tsvec_core._io import _parse_ply_header
-
-        header = _parse_ply_header(path, data)
-        if header.fmt != "ascii":
-            return
-        body = data[header.body_offset :].decode("ascii", errors="replace").splitlines()
-        need = sum(e.count for e in header.elements)
-    else:
-        lines = [
-            ln.split("#", 1)[0].strip()
-            for ln in data.decode("ascii", errors="replace").splitlines()
-        ]
-        lines = [ln for ln in lines if ln]
-        if not lines or not lines[0].upper().endswith("OFF"):
-            return
-        head = lines[0][:-3].split() if len(lines[0]) > 3 else []
-        rest = lines[1:]
-        if not head and rest:
-            head, rest = rest[0].split(), rest[1:]
-        try:
-            need = int(head[0]) + int(head[1])
-        except (IndexError, ValueError):
-            return
-        body = rest
-    have = sum(1 for ln in body if ln.strip())
-    if need is not None and have < need:
-        raise TsvecInputError(
-            f"{what}: truncated file: its header declares {need} data lines, {have} are present"
-        )
 
 
 def _opt(a):

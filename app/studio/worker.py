@@ -25,7 +25,7 @@ import traceback
 from collections.abc import Callable, Iterable
 from typing import Any, Literal
 
-from tsvec_core._errors import TsvecInputError
+from tsvec_core import TsvecInputError
 
 log = logging.getLogger("tsvec.studio.worker")
 
