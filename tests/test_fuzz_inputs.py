@@ -311,7 +311,7 @@ def test_diverged_plan_keeps_the_previous_result(studio, monkeypatch):
     studio.editor.clear()
     studio.editor.apply(np.arange(len(studio.editor.roi)) % 3 == 0)
     good_fake = FakePlan(chunks=2, dt=0.0)
-    monkeypatch.setattr(tsvec_core._plan, "plan", good_fake)
+    monkeypatch.setattr(tsvec_core, "plan", good_fake)
     studio.submit_plan(dataclasses.replace(studio.plan_request(), n_particles=2, steps=8))
     assert studio.worker.wait_idle(30)
     good = studio.selected_run
@@ -323,7 +323,7 @@ def test_diverged_plan_keeps_the_previous_result(studio, monkeypatch):
             r, status="diverged", message="V became NaN at iteration 3: kept the last finite state"
         )
 
-    monkeypatch.setattr(tsvec_core._plan, "plan", diverging)
+    monkeypatch.setattr(tsvec_core, "plan", diverging)
     n0 = len(studio.notes)
     studio.submit_plan(dataclasses.replace(studio.plan_request(), n_particles=2, steps=8))
     assert studio.worker.wait_idle(30)
@@ -738,7 +738,7 @@ def test_no_server_path_reaches_a_browser(studio, monkeypatch):
             raise PermissionError(13, "Permission denied", str(root / ".tmp-20300101-x"))
 
         monkeypatch.setattr(studio.results, "save_run", refuse)
-        monkeypatch.setattr(tsvec_core._plan, "plan", FakePlan(chunks=2, dt=0.0))
+        monkeypatch.setattr(tsvec_core, "plan", FakePlan(chunks=2, dt=0.0))
         studio.editor.set(np.ones(len(studio.editor.roi), np.float32))
         studio.submit_plan(dataclasses.replace(studio.plan_request(), n_particles=2, steps=8))
         assert studio.worker.wait_idle(60)

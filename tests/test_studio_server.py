@@ -130,7 +130,7 @@ def fake_plan(monkeypatch):
 
     def install(**kw):
         fp = FakePlan(**kw)
-        monkeypatch.setattr(tsvec_core._plan, "plan", fp)
+        monkeypatch.setattr(tsvec_core, "plan", fp)
         return fp
 
     return install
