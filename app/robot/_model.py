@@ -167,9 +167,12 @@ def _add_object(spec: mujoco.MjSpec, mesh_m: trimesh.Trimesh) -> None:
 RENDER_MESH_CELL = 0.004  # m: vertex clustering of the arm's visual meshes for offscreen video
 
 
-def cluster_vertices(v: np.ndarray, f: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+def cluster_vertices(
+    v: np.ndarray, f: np.ndarray, cell: float, *, return_index: bool = False
+) -> tuple[np.ndarray, ...]:
     """A lighter mesh: vertices clustered on a ``cell`` grid (each cluster at the mean of its
-    vertices), degenerate and duplicate faces dropped. Returns ``(vertices, faces)``."""
+    vertices), degenerate and duplicate faces dropped. Returns ``(vertices, faces)``, and with
+    ``return_index`` also the index of each kept face in ``f`` (to carry face attributes)."""
     v, f = np.asarray(v, float), np.asarray(f)
     _, inv = np.unique(np.round(v / cell).astype(np.int64), axis=0, return_inverse=True)
     inv = inv.reshape(-1)
@@ -180,7 +183,8 @@ def cluster_vertices(v: np.ndarray, f: np.ndarray, cell: float) -> tuple[np.ndar
     nf = inv[f]
     ok = (nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 0] != nf[:, 2])
     _, keep = np.unique(np.sort(nf[ok], axis=1), axis=0, return_index=True)
-    return nv, nf[ok][np.sort(keep)]
+    kept = np.flatnonzero(ok)[np.sort(keep)]
+    return (nv, nf[kept], kept) if return_index else (nv, nf[kept])
 
 
 _LIGHT_MESHES: dict[Path, tuple[np.ndarray, np.ndarray] | None] = {}

@@ -54,6 +54,7 @@ from ._model import (
     _mat_to_quat,
     _quat_to_mat,
     body_poses,
+    cluster_vertices,
     load_panda,
     robot_visuals,
 )
@@ -188,19 +189,9 @@ def display_mesh(mesh: trimesh.Trimesh, cell: float) -> trimesh.Trimesh:
     """
     if cell <= 0:
         return mesh
-    v, f = np.asarray(mesh.vertices, float), np.asarray(mesh.faces)
-    _, inv = np.unique(np.round(v / cell).astype(np.int64), axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
-    cnt = np.bincount(inv)
-    nv = np.zeros((len(cnt), 3))
-    np.add.at(nv, inv, v)
-    nv /= cnt[:, None]
-    nf = inv[f]
-    ok = (nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 0] != nf[:, 2])
-    _, keep = np.unique(np.sort(nf[ok], axis=1), axis=0, return_index=True)
-    keep = np.sort(keep)
-    out = trimesh.Trimesh(nv, nf[ok][keep], process=False)
-    colors = np.asarray(mesh.visual.face_colors)[ok][keep]
+    nv, nf, kept = cluster_vertices(mesh.vertices, mesh.faces, cell, return_index=True)
+    out = trimesh.Trimesh(nv, nf, process=False)
+    colors = np.asarray(mesh.visual.face_colors)[kept]
     out.visual = trimesh.visual.ColorVisuals(out, face_colors=colors)
     return out
 
