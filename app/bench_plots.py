@@ -23,6 +23,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Line3DCollection  # noqa: E402
 
+from app.bench import METHOD_LABEL, METHOD_ORDER  # noqa: E402
+
 METHOD_COLOR = {
     "lbfgs": "#8c564b",
     "ipopt": "#9467bd",
@@ -32,16 +34,8 @@ METHOD_COLOR = {
     "tsvec-paper": "#e377c2",
     "tsvec": "#d62728",
 }
-ORDER = ("lbfgs", "ipopt", "gn", "se", "batch-gn", "tsvec-paper", "tsvec")
-LABEL = {
-    "lbfgs": "LBFGS",
-    "ipopt": "IPOPT",
-    "gn": "GN",
-    "se": "SE",
-    "batch-gn": "Batch GN",
-    "tsvec-paper": "TSVEC (paper update)",
-    "tsvec": "TSVEC",
-}
+# Method order and labels: the bench's own (one list of the benchmark entries).
+ORDER, LABEL = METHOD_ORDER, METHOD_LABEL
 
 
 def _z_axes(wxyz: np.ndarray) -> np.ndarray:
