@@ -4,8 +4,9 @@ Starts the studio with its defaults (the built-in pot, default preparation), ope
 headless Debian chromium, paints a band of brush dabs on the pot's side, presses "Fast (CPU)"
 and "Plan" on the Plan tab, waits for the run to finish, and prints: the painted points, the
 seconds from Plan to the result, iterations and status, the returned V against the lowest V the
-panel showed, ROI coverage, distance from the surface and misalignment. Screenshots go to
-``--shots`` (painting, live plan, result).
+panel showed, ROI coverage, distance from the surface and misalignment; then it solves the
+Robot tab's IK, replays it and prints its report. Screenshots go to ``--shots`` (painting,
+result, robot).
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_studio_browser.py --shots artifacts/user
 
@@ -124,6 +125,18 @@ def main() -> int:
                 f"{dist[0]:.3f} % / max {dist[1]:.3f} % of the object size, misalignment "
                 f"mean {m['align_deg_mean']:.1f} deg"
             )
+            if studio._robot_tab is not None:  # replay it on the Panda, as the user would
+                page.get_by_role("tab", name="Robot").click()
+                t_ik = time.monotonic()
+                page.get_by_role("button", name="Solve IK", exact=True).click()
+                play = page.get_by_role("button", name="Play", exact=True)
+                _wait(lambda: play.is_enabled(), 600, "the IK solution (Play enabled)", poll=0.5)
+                print(f"robot: IK solved in {time.monotonic() - t_ik:.1f} s")
+                play.click()
+                time.sleep(4.0)
+                page.screenshot(path=str(shots / "robot.png"))
+                report = studio._robot_tab._errors_md.content
+                print("robot report:", " ".join(report.split())[:600])
             ctx.close()
     finally:
         studio.close()
