@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 
+import tsvec_core
 from tsvec_core import _lie
 
 
@@ -46,3 +47,35 @@ def test_z_axis_and_normalize():
     np.testing.assert_allclose(np.linalg.norm(z, axis=-1), 1.0, atol=1e-6)
     scaled = x.at[:, :4].multiply(1.5)
     np.testing.assert_allclose(_lie.normalize(scaled), x, atol=1e-6)
+
+
+def _unit_quats():
+    """Random rotations plus the awkward ones: identity and half-turns (trace -1, w = 0)."""
+    q = np.asarray(jaxlie.SO3.sample_uniform(jax.random.PRNGKey(5), batch_axes=(256,)).wxyz)
+    half_turns = np.array([[0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [0, 0.6, 0.8, 0]])
+    return np.concatenate([q, [[1.0, 0, 0, 0]], half_turns]).astype(np.float64)
+
+
+def test_so3_matrix_from_wxyz_matches_jaxlie():
+    q = _unit_quats()
+    want = np.asarray(jaxlie.SO3(jnp.asarray(q)).as_matrix())
+    got = tsvec_core.so3_matrix_from_wxyz(q)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    # Batch axes are kept; a scaled quaternion gives the same rotation.
+    batched = tsvec_core.so3_matrix_from_wxyz(3.0 * q[:12].reshape(3, 4, 4))
+    np.testing.assert_allclose(batched, want[:12].reshape(3, 4, 3, 3), atol=1e-6)
+
+
+def test_so3_wxyz_from_matrix_inverts_and_matches_jaxlie():
+    q = _unit_quats()
+    R = np.asarray(jaxlie.SO3(jnp.asarray(q)).as_matrix(), dtype=np.float64)
+    got = tsvec_core.so3_wxyz_from_matrix(R)
+    assert got.shape == q.shape
+    assert np.all(got[:, 0] >= 0)
+    # Same rotation as jaxlie's own inverse map, up to the sign of the quaternion.
+    ref = np.asarray(jaxlie.SO3.from_matrix(jnp.asarray(R)).wxyz)
+    np.testing.assert_allclose(np.abs(np.sum(got * ref, axis=-1)), 1.0, atol=1e-5)
+    np.testing.assert_allclose(np.abs(np.sum(got * q, axis=-1)), 1.0, atol=1e-6)
+    np.testing.assert_allclose(tsvec_core.so3_matrix_from_wxyz(got), R, atol=1e-6)
+    one = tsvec_core.so3_wxyz_from_matrix(R[0])
+    assert one.shape == (4,)

@@ -20,6 +20,8 @@ from ._io import load_colored_ply as load_colored_ply
 from ._io import load_mesh as load_mesh
 from ._io import precheck_upload as precheck_upload
 from ._io import save_colored_ply as save_colored_ply
+from ._lie import so3_matrix_from_wxyz as so3_matrix_from_wxyz
+from ._lie import so3_wxyz_from_matrix as so3_wxyz_from_matrix
 from ._metrics import trajectory_metrics as trajectory_metrics
 from ._plan import METHODS as METHODS
 from ._plan import PLAN_BOUNDS as PLAN_BOUNDS

@@ -9,6 +9,9 @@ helpers wrap them in :class:`jaxlie.SE3` where the group operations are needed.
 
 Jacobians of residuals are taken by forward-mode autodiff through ``x ⊕ ε`` at ``ε = 0``: they are
 then the exact right-perturbation derivatives of the residual that is evaluated.
+
+:func:`so3_matrix_from_wxyz` and :func:`so3_wxyz_from_matrix` are the numpy pair for code that
+works on host arrays (the app's drawing, cameras, file frames); they agree with ``jaxlie.SO3``.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import jaxlie
+import numpy as np
 
 
 def se3(wxyz_xyz: jax.Array) -> jaxlie.SE3:
@@ -58,3 +62,49 @@ def z_axis(wxyz_xyz: jax.Array) -> jax.Array:
 
 def translation(wxyz_xyz: jax.Array) -> jax.Array:
     return wxyz_xyz[..., 4:]
+
+
+def so3_matrix_from_wxyz(wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrices (…, 3, 3) of quaternions ``wxyz`` (…, 4), numpy float64.
+
+    The quaternions are normalised first, so a float32 drift in a stored pose does not scale the
+    matrix; the result equals ``jaxlie.SO3(wxyz).as_matrix()``.
+    """
+    q = np.asarray(wxyz, dtype=np.float64)
+    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    rows = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def so3_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``wxyz`` (…, 4) of rotation matrices (…, 3, 3), numpy float64, ``w ≥ 0``.
+
+    Shepperd's method, vectorised: each matrix uses the formula built on the largest of
+    ``trace, R00, R11, R22`` (the one whose square root is far from zero). The sign is fixed to
+    ``w ≥ 0`` so that equal rotations give equal arrays (``q`` and ``-q`` are the same rotation).
+    """
+    R = np.asarray(R, dtype=np.float64)
+    m = R.reshape(-1, 3, 3)
+    d0, d1, d2 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    # Candidate k is 4·q_k·(w, x, y, z) for pivot q_k = (w, x, y, z)[k]; its diagonal is 4·q_k².
+    a21, a12 = m[:, 2, 1], m[:, 1, 2]
+    a02, a20 = m[:, 0, 2], m[:, 2, 0]
+    a10, a01 = m[:, 1, 0], m[:, 0, 1]
+    cand = np.stack(
+        [
+            np.stack([1 + d0 + d1 + d2, a21 - a12, a02 - a20, a10 - a01], -1),
+            np.stack([a21 - a12, 1 + d0 - d1 - d2, a01 + a10, a02 + a20], -1),
+            np.stack([a02 - a20, a01 + a10, 1 - d0 + d1 - d2, a12 + a21], -1),
+            np.stack([a10 - a01, a02 + a20, a12 + a21, 1 - d0 - d1 + d2], -1),
+        ],
+        axis=1,
+    )  # (N, 4 pivots, 4)
+    pivot = np.argmax(np.stack([d0 + d1 + d2, d0, d1, d2], -1), axis=-1)
+    q = cand[np.arange(len(m)), pivot]
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
+    return q.reshape(R.shape[:-2] + (4,))
