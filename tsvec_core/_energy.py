@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import jax_dataclasses as jdc
 
 from . import _lie
+from ._lie_jacobians import se3_jl_inv, se3_jr_inv
 from ._problem import Problem
 
 _D_EPS = 1e-12
@@ -124,20 +125,18 @@ def _af_jacobian_one(problem: Problem, x: jax.Array) -> tuple[jax.Array, jax.Arr
 
 
 def _smooth_jacobian(problem: Problem, X: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Residual (T−2, 6) and blocks (T−2, 6, 3, 6) of the smoothness term."""
+    """Residual (T−2, 6) and blocks (T−2, 6, 3, 6) of the smoothness term.
 
-    def step(xa, xb):
-        def fn(da, db):
-            return _lie.minus(_lie.rplus(xb, db), _lie.rplus(xa, da))
-
-        zero = jnp.zeros(6, xa.dtype)
-        A, B = jax.jacfwd(fn, argnums=(0, 1))(zero, zero)
-        return A, B
-
-    A, B = jax.vmap(step)(X[:-1], X[1:])  # (T-1, 6, 6) each
+    With ``ξ_t = x_{t+1} ⊖ x_t = log(x_t⁻¹ x_{t+1})``, ``∂ξ_t/∂δ_{t+1} = J_r⁻¹(ξ_t)`` and
+    ``∂ξ_t/∂δ_t = −J_l⁻¹(ξ_t)`` in closed form (:mod:`._lie_jacobians`; 8× cheaper than forward
+    autodiff through ⊕ and ⊖ with 12 tangents, and float32-accurate for small steps).
+    """
+    xi = _log_steps(X)  # (T-1, 6)
+    A = -se3_jl_inv(xi)  # ∂ξ_t/∂δ_t
+    B = se3_jr_inv(xi)  # ∂ξ_t/∂δ_{t+1}
     w = jnp.sqrt(problem.weights.smooth)
     J = jnp.stack([-A[:-1], A[1:] - B[:-1], B[1:]], axis=2) * w  # (T-2, 6, 3, 6)
-    return _smooth_residual(problem, X), J
+    return w * (xi[1:] - xi[:-1]), J
 
 
 # ----------------------------------------------------------------------------- ergodic block
