@@ -28,8 +28,14 @@ def small():
 class _Toy:
     X: jax.Array  # (N, T, 7)
     V: jax.Array  # (N,)
-    k: jax.Array
+    best: Best
     done: jax.Array
+    iterations: jax.Array
+    k: jax.Array
+
+
+def _toy(X, V):
+    return _Toy(X=X, V=V, best=Best.of(X, V), done=jnp.bool_(False), iterations=jnp.int32(0), k=0)
 
 
 def test_run_chunk_keeps_the_best_iterate_per_particle():
@@ -39,29 +45,27 @@ def test_run_chunk_keeps_the_best_iterate_per_particle():
     def step(s):
         V = seq[s.k]
         X = jnp.broadcast_to(V[:, None, None], s.X.shape)  # pose entries encode the step's V
-        return _Toy(X=X, V=V, k=s.k + 1, done=s.done)
+        return dataclasses.replace(s, X=X, V=V, k=s.k + 1)
 
-    s0 = _Toy(X=jnp.full((2, 3, 7), 10.0), V=jnp.asarray([10.0, 10.0]), k=0, done=jnp.bool_(False))
-    s, best, hist, taken, bad = jax.jit(run_chunk, static_argnums=0)(
-        step, s0, jnp.int32(5), Best.of(s0.X, s0.V)
-    )
-    assert int(taken) == 5 and not bool(bad)
+    s0 = _toy(jnp.full((2, 3, 7), 10.0), jnp.asarray([10.0, 10.0]))
+    s, trace = jax.jit(run_chunk, static_argnums=0)(step, s0, jnp.int32(5))
+    assert int(trace.steps) == 5 and not bool(trace.diverged) and int(s.iterations) == 5
     np.testing.assert_allclose(np.asarray(s.V), [6.0, 9.5])  # the last iterate is worse …
-    np.testing.assert_allclose(np.asarray(best.V), [1.0, 7.0])  # … the best is kept
-    np.testing.assert_allclose(np.asarray(best.X)[:, 0, 0], [1.0, 7.0])
-    np.testing.assert_allclose(np.asarray(hist)[:5], np.asarray(seq))
+    np.testing.assert_allclose(np.asarray(s.best.V), [1.0, 7.0])  # … the best is kept
+    np.testing.assert_allclose(np.asarray(s.best.X)[:, 0, 0], [1.0, 7.0])
+    np.testing.assert_allclose(np.asarray(trace.V)[:5], np.asarray(seq))
 
 
 def test_run_chunk_stops_before_a_non_finite_step():
     def step(s):
         V = jnp.where(s.k >= 2, jnp.nan, 3.0 - s.k) * jnp.ones(2)
-        return _Toy(X=s.X + 1.0, V=V, k=s.k + 1, done=s.done)
+        return dataclasses.replace(s, X=s.X + 1.0, V=V, k=s.k + 1)
 
-    s0 = _Toy(X=jnp.zeros((2, 3, 7)), V=jnp.full(2, 5.0), k=0, done=jnp.bool_(False))
-    s, best, _, taken, bad = run_chunk(step, s0, jnp.int32(10), Best.of(s0.X, s0.V))
-    assert bool(bad) and int(taken) == 2
+    s0 = _toy(jnp.zeros((2, 3, 7)), jnp.full(2, 5.0))
+    s, trace = run_chunk(step, s0, jnp.int32(10))
+    assert bool(trace.diverged) and int(trace.steps) == 2 and int(s.iterations) == 2
     assert np.all(np.isfinite(np.asarray(s.V))) and float(s.X[0, 0, 0]) == 2.0
-    np.testing.assert_allclose(np.asarray(best.V), [2.0, 2.0])
+    np.testing.assert_allclose(np.asarray(s.best.V), [2.0, 2.0])
 
 
 def test_plan_returns_best_iterate_when_the_last_is_worse(small):

@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-import types
 from collections.abc import Callable
 from typing import Any
 
@@ -24,15 +23,8 @@ import numpy as np
 from ._errors import TsvecInputError
 from ._metrics import trajectory_metrics
 from ._optimizers import _common
-from ._optimizers._gn import GNParams, gn_chunk, gn_init
-from ._optimizers._ipopt import run_ipopt
-from ._optimizers._lbfgs import lbfgs_chunk, lbfgs_init
-from ._optimizers._stein import SteinParams, stein_chunk, stein_init
+from ._optimizers._registry import Method, method_spec
 from ._problem import Problem, farthest_roi_pair, initial_trajectories
-
-METHODS = ("tsvec", "se", "gn", "batch-gn", "lbfgs", "ipopt")
-PARTICLE_METHODS = ("tsvec", "se", "batch-gn")
-STEIN_METHODS = ("tsvec", "se")
 
 #: The one table of numeric bounds of :class:`PlanConfig`: name -> (lowest, highest, integer).
 #: ``validated()`` enforces it; the studio's widgets and the app's checks read it.
@@ -78,30 +70,14 @@ VARIANTS: dict[str, dict[str, Any]] = {
     ),
 }
 
-_PAPER = {
-    "tsvec": dict(n_particles=100, iters=1000, step=0.1),
-    "se": dict(n_particles=100, iters=9999, step=0.02),
-    "gn": dict(n_particles=1, iters=500),
-    "batch-gn": dict(n_particles=100, iters=500),
-    "lbfgs": dict(n_particles=1, iters=1000),
-    "ipopt": dict(n_particles=1, iters=1000, time_limit=600.0),
-}
-_FAST = {
-    "tsvec": dict(n_particles=16, iters=200, step=0.1),
-    "se": dict(n_particles=16, iters=1000, step=0.02),
-    "gn": dict(n_particles=1, iters=200),
-    "batch-gn": dict(n_particles=16, iters=200),
-    "lbfgs": dict(n_particles=1, iters=500),
-    "ipopt": dict(n_particles=1, iters=300, time_limit=120.0),
-}
-
 
 @dataclasses.dataclass(frozen=True)
 class PlanConfig:
     """Settings of one planning run (see docs/optimizers.md for every choice).
 
     ``n_particles`` is forced to 1 and ``init_noise`` to 0 for the single-trajectory methods
-    (gn, lbfgs, ipopt): they start from the noise-free straight line, as in the paper.
+    (``Method.particles`` false: gn, lbfgs, ipopt): they start from the noise-free straight
+    line, as in the paper. The presets' values are the methods' (``Method.presets``).
     """
 
     method: str = "tsvec"
@@ -133,14 +109,20 @@ class PlanConfig:
     @classmethod
     def paper(cls, method: str = "tsvec", **overrides: Any) -> PlanConfig:
         """The paper's settings (100 particles, 1000 TSVEC / 9999 SE iterations, …)."""
-        _check_method(method)
-        return cls(method=method, **{**_PAPER[method], **overrides})._checked()
+        return cls.preset("paper", method, **overrides)
 
     @classmethod
     def fast(cls, method: str = "tsvec", **overrides: Any) -> PlanConfig:
         """A preset for an ordinary 2-core CPU: fewer particles and iterations."""
-        _check_method(method)
-        return cls(method=method, **{**_FAST[method], **overrides})._checked()
+        return cls.preset("fast", method, **overrides)
+
+    @classmethod
+    def preset(cls, name: str, method: str = "tsvec", **overrides: Any) -> PlanConfig:
+        """The settings preset ``name`` ("paper" or "fast") of a method, with overrides."""
+        values = method_spec(method).presets.get(name)
+        if values is None:
+            raise TsvecInputError(f"unknown preset {name!r}; choose 'paper' or 'fast'")
+        return cls(method=method, **{**values, **overrides})._checked()
 
     def _checked(self) -> PlanConfig:
         """Validated, but settings left to the variant stay None (so that replacing ``variant``
@@ -150,7 +132,7 @@ class PlanConfig:
 
     def validated(self) -> PlanConfig:
         """Return a checked copy (single-trajectory methods get N = 1, no noise)."""
-        _check_method(self.method)
+        spec = method_spec(self.method)
 
         def num(name):
             lo, hi, integer = PLAN_BOUNDS[name]
@@ -176,7 +158,7 @@ class PlanConfig:
             k: (v if getattr(self, k) is None else getattr(self, k))
             for k, v in VARIANTS[self.variant].items()
         }
-        if self.method not in ("tsvec",):
+        if not spec.preconditioned:  # step control and polish need the GN preconditioner
             resolved.update(step_control=False, polish=False)
         self = dataclasses.replace(self, **resolved)
         if self.kernel not in ("timestep", "trajectory"):
@@ -199,17 +181,12 @@ class PlanConfig:
             seed=int(self.seed),
             stop_window=int(self.stop_window),
         )
-        if cfg.method not in PARTICLE_METHODS:
+        if not spec.particles:
             cfg = dataclasses.replace(cfg, n_particles=1, init_noise=0.0)
         return cfg
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
-
-
-def _check_method(method: str) -> None:
-    if method not in METHODS:
-        raise TsvecInputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -267,12 +244,6 @@ class PlanResult:
 
 
 _jit_terms = jax.jit(_common.batched_terms)
-_jit_gn_init = jax.jit(gn_init)
-_jit_gn_chunk = jax.jit(gn_chunk)
-_jit_stein_init = jax.jit(stein_init)
-_jit_stein_chunk = jax.jit(stein_chunk)
-_jit_lbfgs_init = jax.jit(lbfgs_init)
-_jit_lbfgs_chunk = jax.jit(lbfgs_chunk)
 
 
 def _np_terms(problem: Problem, X: np.ndarray) -> dict[str, np.ndarray]:
@@ -288,7 +259,7 @@ def plan(
     units: str = "unitless",
     initial: np.ndarray | None = None,
 ) -> PlanResult:
-    """Optimise a coverage trajectory with one of :data:`METHODS`.
+    """Optimise a coverage trajectory with one of :data:`tsvec_core.METHODS`.
 
     Args:
         problem: the problem (see :func:`tsvec_core.make_problem`).
@@ -305,10 +276,11 @@ def plan(
             raise TsvecInputError("pass the method name or a PlanConfig, not both")
         config = method
     else:
-        _check_method(method)
+        method_spec(method)
         config = PlanConfig.paper(method) if config is None else config
         config = dataclasses.replace(config, method=method)
     config = config.validated()
+    spec = method_spec(config.method)
     T, N = problem.steps, config.n_particles
     if initial is None:
         ends = farthest_roi_pair(np.asarray(problem.points), np.asarray(problem.roi))
@@ -317,68 +289,25 @@ def plan(
         X0 = np.asarray(initial, np.float32)
         if X0.shape != (N, T, 7) or not np.all(np.isfinite(X0)):
             raise TsvecInputError(f"initial trajectories must be finite with shape {(N, T, 7)}")
-    if config.method == "ipopt":
-        return _plan_ipopt(problem, config, X0, on_progress, units)
-    return _plan_chunked(problem, config, X0, on_progress, units)
+    run = _plan_chunked if spec.chunk is not None else _plan_host
+    return run(problem, spec, config, X0, on_progress, units)
 
 
-def stein_params(config: PlanConfig) -> SteinParams:
-    """The Stein optimiser's parameters for a validated TSVEC/SE config."""
-    return SteinParams(
-        step=config.step,
-        kernel_length=config.kernel_length,
-        damping=config.damping,
-        preconditioned=(config.method == "tsvec"),
-        precond=config.precond,
-        kernel_normalize=config.kernel_normalize,
-        kernel=config.kernel,
-        kernel_rank=None if config.kernel_rank is None else int(config.kernel_rank),
-        step_control=bool(config.step_control),
-        repulsion_half_life=float(config.repulsion_half_life),
-        polish=bool(config.polish),
-        polish_at=int(round(float(config.polish_after) * config.iters)),
-        stop_window=int(config.stop_window),
-        stop_tol=float(config.stop_tol),
-        gn=GNParams(damping=config.damping, tol=config.tol),
-    )
-
-
-def _method_fns(problem: Problem, config: PlanConfig, X0j: jax.Array):
-    """(initial state, chunk(state, best, n)) of a chunked method."""
+def _plan_chunked(problem, spec: Method, config, X0, on_progress, units) -> PlanResult:
+    """The loop over jitted chunks (every method with ``Method.chunk``)."""
     m = config.method
-    if m in ("gn", "batch-gn"):
-        params = GNParams(damping=config.damping, tol=config.tol)
-        state = _jit_gn_init(problem, X0j, params)
-        return state, lambda s, b, n: _jit_gn_chunk(problem, s, params, n, b)
-    if m in STEIN_METHODS:
-        params = stein_params(config)
-        state = _jit_stein_init(problem, X0j, params)
-        return state, lambda s, b, n: _jit_stein_chunk(problem, s, params, n, b)
-    state = _jit_lbfgs_init(problem, X0j)
-    tol = jnp.float32(config.tol)
-    return state, lambda s, b, n: _jit_lbfgs_chunk(problem, s, tol, n, b)
-
-
-def _phase(config: PlanConfig, state: Any) -> str:
-    if config.method != "tsvec":
-        return ""
-    return "polish" if int(state.phase) == 1 else "stein"
-
-
-def _plan_chunked(problem, config, X0, on_progress, units) -> PlanResult:
-    m = config.method
-    state, chunk = _method_fns(problem, config, jnp.asarray(X0))
-    best = _common.Best.of(state.X, state.V)
+    params = spec.params(config)
+    state = spec.init(problem, params, jnp.asarray(X0))
     t0 = time.perf_counter()
     hist: list[np.ndarray] = []
     times: list[float] = []
-    done_iters, n_chunk, status, message = 0, 1, "max_iters", ""
+    n_chunk, status, message = 1, "max_iters", ""
     n_calls = 0
-    while done_iters < config.iters:
-        n = min(n_chunk, config.iters - done_iters, _common.MAX_CHUNK)
+    while len(hist) < config.iters:
+        n = min(n_chunk, config.iters - len(hist), _common.MAX_CHUNK)
         tc = time.perf_counter()
-        state, best, h, taken, diverged = chunk(state, best, jnp.int32(n))
-        taken, diverged = int(taken), bool(diverged)
+        state, trace = spec.chunk(problem, params, state, jnp.int32(n))
+        taken, diverged = int(trace.steps), bool(trace.diverged)
         dt = time.perf_counter() - tc
         n_calls += 1
         if n_calls >= 2 and taken > 0:  # the first call includes compilation
@@ -387,17 +316,16 @@ def _plan_chunked(problem, config, X0, on_progress, units) -> PlanResult:
         elif n_calls == 1:
             n_chunk = 1
         now = time.perf_counter() - t0
-        h = np.asarray(h)[:taken]
+        h = np.asarray(trace.V)[:taken]
         if len(h):
             start = times[-1] if times else 0.0
             times.extend(np.linspace(start, now, len(h) + 1)[1:].tolist())
             hist.extend(list(h))
-            done_iters += len(h)
         # The chunk keeps the last finite state itself; here it is only reported.
         if diverged:
             status = "diverged"
             message = (
-                f"{m}: the energy became non-finite at iteration {done_iters + 1}; "
+                f"{m}: the energy became non-finite at iteration {len(hist) + 1}; "
                 "stopped and kept the best finite iterate (try a smaller step or other weights)"
             )
             break
@@ -405,10 +333,10 @@ def _plan_chunked(problem, config, X0, on_progress, units) -> PlanResult:
         if stopped:
             status = "converged"
         if on_progress is not None:
-            snap = _snapshot(problem, m, state, best, done_iters, config, now, hist)
+            snap = _snapshot(problem, spec, state, config, now, hist)
             if on_progress(snap) is False:
                 if not stopped:
-                    status, message = "cancelled", f"{m}: cancelled at iteration {done_iters}"
+                    status, message = "cancelled", f"{m}: cancelled at iteration {len(hist)}"
                 break
         if stopped:
             break
@@ -417,25 +345,21 @@ def _plan_chunked(problem, config, X0, on_progress, units) -> PlanResult:
             break
         if taken == 0:
             break
-    iters = done_iters
-    if m in ("gn", "batch-gn", "lbfgs"):
-        iters = int(np.max(np.asarray(state.iters)))
-    if status == "converged" and m in STEIN_METHODS:
+    iters = int(state.iterations)
+    if status == "converged" and spec.stein:
         message = (
             f"{m}: converged after {iters} iterations (best V improved by less than "
             f"{config.stop_tol:g} over {config.stop_window} iterations"
-            + (", after the polish phase" if _phase(config, state) == "polish" else "")
+            + (", after the polish phase" if spec.phase(state) == "polish" else "")
             + ")"
         )
     return _result(
         problem,
         config,
         X0,
-        np.asarray(best.X),
-        np.asarray(state.X),
+        state,
         hist,
         times,
-        iters,
         status,
         message,
         time.perf_counter() - t0,
@@ -454,14 +378,14 @@ def _best_history(hist: list[np.ndarray], V0: np.ndarray | None = None) -> np.nd
     return np.minimum.accumulate(lowest)[1 if V0 is not None else 0 :]
 
 
-def _snapshot(problem, method, state, best, it, config, elapsed, hist) -> Snapshot:
-    best_X = np.asarray(best.X)
+def _snapshot(problem, spec: Method, state, config, elapsed, hist) -> Snapshot:
+    best_X = np.asarray(state.best.X)
     terms = _np_terms(problem, best_X)
-    best_V = np.asarray(best.V, np.float64)
+    best_V = np.asarray(state.best.V, np.float64)
     b = int(np.argmin(np.where(np.isfinite(best_V), best_V, np.inf)))
     return Snapshot(
-        method=method,
-        iteration=it,
+        method=spec.name,
+        iteration=int(state.iterations),
         total=config.iters,
         poses=np.asarray(state.X).copy(),
         V=np.asarray(state.V, np.float64),
@@ -471,11 +395,14 @@ def _snapshot(problem, method, state, best, it, config, elapsed, hist) -> Snapsh
         V_history=_best_history(hist, best_V),
         best_V=best_V,
         best_poses=best_X[b].copy(),
-        phase=_phase(config, state),
+        phase=spec.phase(state),
     )
 
 
-def _result(problem, config, X0, X, X_last, hist, times, iters, status, message, wall, units):
+def _result(problem, config, X0, state, hist, times, status, message, wall, units):
+    """The :class:`PlanResult` of a finished run from its last state."""
+    X = np.asarray(state.best.X)
+    iters = int(state.iterations)
     terms = _np_terms(problem, X)
     V = terms["V"]
     best = int(np.argmin(np.where(np.isfinite(V), V, np.inf)))
@@ -502,63 +429,41 @@ def _result(problem, config, X0, X, X_last, hist, times, iters, status, message,
         wall_time=wall,
         metrics=metrics,
         initial_poses=np.asarray(X0),
-        last_particles=np.asarray(X_last).copy(),
+        last_particles=np.asarray(state.X).copy(),
     )
 
 
-def _plan_ipopt(problem, config, X0, on_progress, units) -> PlanResult:
+def _plan_host(problem, spec: Method, config, X0, on_progress, units) -> PlanResult:
+    """A method that runs its own loop on the host (``Method.solve``: IPOPT)."""
     t0 = time.perf_counter()
-    seen: list[float] = []
+    seen: list[np.ndarray] = []
     last = {"t": -1e9, "cancel": False}
-    # IPOPT is not monotone in V (barrier and filter steps): keep the best iterate it visits.
-    best = {"X": np.asarray(X0[:1], np.float32), "V": np.array([np.inf])}
 
-    def on_iterate(it, X, V):
-        seen.append(V)
-        if np.isfinite(V) and V < best["V"][0]:
-            best["X"], best["V"] = np.asarray(X, np.float32)[None].copy(), np.array([V])
+    def on_iterate(state) -> bool:
+        seen.append(np.asarray(state.V, np.float64))
         if on_progress is None:
             return True
         now = time.perf_counter() - t0
         if now - last["t"] < config.report_every:
             return True
         last["t"] = now
-        current = types.SimpleNamespace(X=np.asarray(X)[None], V=np.array([V]))
-        snap = _snapshot(
-            problem,
-            "ipopt",
-            current,
-            _common.Best(X=best["X"], V=best["V"]),
-            it,
-            config,
-            now,
-            [np.array([v]) for v in seen],
-        )
-        if on_progress(snap) is False:
+        if on_progress(_snapshot(problem, spec, state, config, now, seen)) is False:
             last["cancel"] = True
             return False
         return True
 
-    X, V_hist, t_hist, iters = run_ipopt(
-        problem,
-        X0[0],
-        max_iter=config.iters,
-        time_limit=config.time_limit or 600.0,
-        tol=config.tol,
-        hessian=config.ipopt_hessian,
-        on_iterate=on_iterate,
-    )
-    hist = [np.array([v]) for v in V_hist]
+    params = spec.params(config)
+    state = spec.solve(problem, params, spec.init(problem, params, X0), on_iterate)
+    hist = [np.array([v]) for v in state.V_history]
     wall = time.perf_counter() - t0
     if last["cancel"]:
         status = "cancelled"
     elif config.time_limit is not None and wall >= config.time_limit:
         status = "time_limit"
-    elif iters >= config.iters:
+    elif state.iterations >= config.iters:
         status = "max_iters"
     else:
         status = "converged"
-    X_best = best["X"] if np.isfinite(best["V"][0]) else np.asarray(X, np.float32)[None]
     return _result(
-        problem, config, X0, X_best, X[None], hist, t_hist, iters, status, "", wall, units
+        problem, config, X0, state, hist, list(state.time_history), status, "", wall, units
     )

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
+from typing import Protocol, TypeVar
+
 import jax
 import jax.numpy as jnp
 import jax_dataclasses as jdc
@@ -54,35 +58,67 @@ class Best:
         return Best(X=X, V=jnp.where(jnp.isfinite(V), V, jnp.inf))
 
 
-def run_chunk(step_fn, state, n_steps, best: Best):
-    """Apply ``step_fn`` up to ``n_steps`` (≤ MAX_CHUNK, traced) times, tracking the best iterate.
+class OptimizerState(Protocol):
+    """What every optimiser's state carries (each method adds its own fields).
 
-    ``state`` is any optimiser state with ``X`` (N, T, 7), ``V`` (N,) and ``done`` (any shape;
-    the chunk ends once all of it is true). A step whose X or V is not finite is not applied:
-    the chunk ends with the last finite state and ``diverged`` set, so the caller never has to
-    roll back. ``best`` is updated after every step (a particle's best only improves).
+    ``X`` (N, T, 7) the current iterate, ``V`` (N,) its energies, ``best`` each particle's best
+    iterate so far, ``done`` (any shape) the method's stopping rule (the run ends once all of it
+    is true) and ``iterations`` () int32, the iterations applied since ``init``.
+    """
 
-    Returns (state, best, history (MAX_CHUNK, N) of V with NaN past the last step, steps taken,
-    diverged).
+    X: jax.Array
+    V: jax.Array
+    best: Best
+    done: jax.Array
+    iterations: jax.Array
+
+
+@jdc.pytree_dataclass
+class ChunkTrace:
+    """What one chunk reports besides the new state.
+
+    ``V`` (MAX_CHUNK, N): every particle's V after each step, NaN past the last one; ``steps``
+    () the steps applied; ``diverged`` () a step came out non-finite and was not applied (the
+    state is the last finite one).
+    """
+
+    V: jax.Array
+    steps: jax.Array
+    diverged: jax.Array
+
+
+S = TypeVar("S", bound=OptimizerState)
+
+
+def run_chunk(step_fn: Callable[[S], S], state: S, n_steps: jax.Array) -> tuple[S, ChunkTrace]:
+    """Apply ``step_fn`` up to ``n_steps`` (≤ MAX_CHUNK, traced) times: the chunk of every method.
+
+    ``step_fn`` maps a state to the next one and leaves ``best`` and ``iterations`` alone: this
+    loop keeps them. The chunk ends early once all of ``done`` is true. A step whose X or V is
+    not finite is not applied: the chunk ends with the last finite state and
+    ``trace.diverged`` set, so the caller never has to roll back. ``best`` is updated after
+    every step (a particle's best only improves).
     """
     N = state.V.shape[0]
     hist = jnp.full((MAX_CHUNK, N), jnp.nan, state.V.dtype)
 
     def cond(c):
-        i, s, _, _, bad = c
+        i, s, _, bad = c
         return (i < n_steps) & ~jnp.all(s.done) & ~bad
 
     def body(c):
-        i, s, b, h, _ = c
+        i, s, h, _ = c
         s_new = step_fn(s)
         ok = jnp.all(jnp.isfinite(s_new.V)) & jnp.all(jnp.isfinite(s_new.X))
         s = jax.tree_util.tree_map(lambda new, old: jnp.where(ok, new, old), s_new, s)
+        b = s.best
         better = s.V < b.V
         b = Best(X=jnp.where(better[:, None, None], s.X, b.X), V=jnp.where(better, s.V, b.V))
+        s = dataclasses.replace(s, best=b, iterations=s.iterations + ok.astype(jnp.int32))
         h = h.at[i].set(jnp.where(ok, s.V, jnp.nan))
-        return i + ok.astype(jnp.int32), s, b, h, ~ok
+        return i + ok.astype(jnp.int32), s, h, ~ok
 
-    i, state, best, hist, bad = jax.lax.while_loop(
-        cond, body, (jnp.int32(0), state, best, hist, jnp.bool_(False))
+    i, state, hist, bad = jax.lax.while_loop(
+        cond, body, (jnp.int32(0), state, hist, jnp.bool_(False))
     )
-    return state, best, hist, i, bad
+    return state, ChunkTrace(V=hist, steps=i, diverged=bad)

@@ -15,13 +15,15 @@ Batch GN runs N independent copies (vmapped): each trajectory has its own η, μ
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import jax_dataclasses as jdc
 
 from .. import _energy, _lie, _linalg
 from .._problem import Problem
-from ._common import MAP_BATCH, batched_energy, run_chunk
+from ._common import MAP_BATCH, Best, ChunkTrace, batched_energy, run_chunk
 
 
 @jdc.pytree_dataclass
@@ -38,20 +40,28 @@ class GNParams:
 
 @jdc.pytree_dataclass
 class GNState:
+    """:class:`_common.OptimizerState` of GN / Batch GN."""
+
     X: jax.Array  # (N, T, 7)
     V: jax.Array  # (N,)
-    mu: jax.Array  # (N,)
+    best: Best
     done: jax.Array  # (N,) bool
-    iters: jax.Array  # (N,) int32, iterations performed until stopping
+    iterations: jax.Array  # () int32
+    mu: jax.Array  # (N,)
+    iters: jax.Array  # (N,) int32, each trajectory's iterations until it stopped
 
 
-def gn_init(problem: Problem, X0: jax.Array, params: GNParams) -> GNState:
+def gn_init(problem: Problem, params: GNParams, X0: jax.Array) -> GNState:
+    """State at X0 (N, T, 7): every trajectory with damping ``params.damping``, none stopped."""
     N = X0.shape[0]
+    V = batched_energy(problem, X0)
     return GNState(
         X=X0,
-        V=batched_energy(problem, X0),
-        mu=jnp.full((N,), params.damping, X0.dtype),
+        V=V,
+        best=Best.of(X0, V),
         done=jnp.zeros((N,), bool),
+        iterations=jnp.int32(0),
+        mu=jnp.full((N,), params.damping, X0.dtype),
         iters=jnp.zeros((N,), jnp.int32),
     )
 
@@ -98,18 +108,20 @@ def gn_step_one(problem: Problem, params: GNParams, X, V, mu, done, iters):
     )
 
 
-def gn_chunk(problem: Problem, state: GNState, params: GNParams, n_steps: jax.Array, best):
+def gn_chunk(
+    problem: Problem, params: GNParams, state: GNState, n_steps: jax.Array
+) -> tuple[GNState, ChunkTrace]:
     """Up to ``n_steps`` GN iterations for every trajectory (stops early once all have stopped).
 
     See :func:`_common.run_chunk` for the outputs.
     """
 
     def step(s: GNState) -> GNState:
-        out = jax.lax.map(
+        X, V, mu, done, iters = jax.lax.map(
             lambda a: gn_step_one(problem, params, *a),
             (s.X, s.V, s.mu, s.done, s.iters),
             batch_size=MAP_BATCH,
         )
-        return GNState(*out)
+        return dataclasses.replace(s, X=X, V=V, mu=mu, done=done, iters=iters)
 
-    return run_chunk(step, state, n_steps, best)
+    return run_chunk(step, state, n_steps)

@@ -8,10 +8,16 @@ approximation by default (``hessian="limited-memory"``); ``hessian="exact"`` giv
 dense autodiff Hessian (lower triangle of a 6T×6T matrix: the paper's setting, very slow).
 The run is capped by ``max_iter`` and ``max_cpu_time``; the intermediate callback reports
 progress and can stop the solver (cancel).
+
+cyipopt runs its own loop and cannot be paused between iterations, so this method has no
+jitted chunk: :func:`ipopt_init` gives the same kind of state as the other methods (host-side
+numpy, :class:`_common.OptimizerState`) and :func:`ipopt_solve` runs the whole solve on the
+host, handing that state to a callback after every IPOPT iteration.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import deque
 from collections.abc import Callable
@@ -24,6 +30,33 @@ import numpy as np
 from .. import _energy
 from .._errors import TsvecInputError
 from .._problem import Problem
+from ._common import Best
+
+
+@dataclasses.dataclass(frozen=True)
+class IpoptParams:
+    max_iter: int = 1000
+    time_limit: float = 600.0  # IPOPT's max_cpu_time, seconds
+    tol: float = 1e-4
+    hessian: str = "limited-memory"  # "limited-memory" | "exact"
+
+
+@dataclasses.dataclass(frozen=True)
+class IpoptState:
+    """:class:`_common.OptimizerState` of IPOPT, on the host (numpy, one trajectory).
+
+    ``best`` is the lowest-V iterate IPOPT reported (its steps are not monotone in V: barrier
+    and filter); before the first report its V is inf. ``V_history`` / ``time_history`` hold
+    the objective and the seconds since the start at every IPOPT iteration.
+    """
+
+    X: np.ndarray  # (1, T, 7)
+    V: np.ndarray  # (1,)
+    best: Best
+    done: np.ndarray  # (1,) bool: the solver has returned
+    iterations: int
+    V_history: tuple[float, ...] = ()
+    time_history: tuple[float, ...] = ()
 
 
 def ipopt_available() -> bool:
@@ -34,7 +67,76 @@ def ipopt_available() -> bool:
     return True
 
 
-def run_ipopt(
+_jit_energy = jax.jit(_energy.energy)
+
+
+def ipopt_init(problem: Problem, params: IpoptParams, X0: np.ndarray) -> IpoptState:
+    """State at the first trajectory of X0 (N, T, 7) (the others are not used)."""
+    X = np.asarray(X0[:1], np.float32)
+    return IpoptState(
+        X=X,
+        V=np.asarray(_jit_energy(problem, jnp.asarray(X[0])), np.float64)[None],
+        best=Best(X=X, V=np.array([np.inf])),
+        done=np.zeros((1,), bool),
+        iterations=0,
+    )
+
+
+def ipopt_solve(
+    problem: Problem,
+    params: IpoptParams,
+    state: IpoptState,
+    on_iterate: Callable[[IpoptState], bool] | None = None,
+) -> IpoptState:
+    """Minimise V from ``state.X`` with IPOPT; returns the final state (``done`` set).
+
+    ``on_iterate(state) -> bool`` is called after every IPOPT iteration with the current
+    iterate (``iterations`` = IPOPT's iteration count); False stops the solver (cancel).
+    The final state's X is the solver's answer (or the best point it evaluated, when the
+    answer is worse or not finite), ``best`` the best reported iterate (X when none was finite)
+    and ``iterations`` the number of reported iterations.
+    """
+    best = {"X": state.best.X, "V": state.best.V}
+
+    def report(it: int, X: np.ndarray, V: float) -> bool:
+        if np.isfinite(V) and V < best["V"][0]:
+            best["X"], best["V"] = np.asarray(X, np.float32)[None].copy(), np.array([V])
+        if on_iterate is None:
+            return True
+        current = dataclasses.replace(
+            state,
+            X=np.asarray(X)[None],
+            V=np.array([V]),
+            best=Best(X=best["X"], V=best["V"]),
+            iterations=it,
+        )
+        return on_iterate(current) is not False
+
+    X, V_hist, t_hist, iters = _run(
+        problem,
+        state.X[0],
+        max_iter=params.max_iter,
+        time_limit=params.time_limit,
+        tol=params.tol,
+        hessian=params.hessian,
+        on_iterate=report,
+    )
+    X = np.asarray(X, np.float32)[None]
+    V = np.asarray(_jit_energy(problem, jnp.asarray(X[0])), np.float64)[None]
+    if not np.isfinite(best["V"][0]):  # no finite iterate was reported: the answer is the best
+        best["X"], best["V"] = X, V
+    return IpoptState(
+        X=X,
+        V=V,
+        best=Best(X=best["X"], V=best["V"]),
+        done=np.ones((1,), bool),
+        iterations=iters,
+        V_history=tuple(V_hist),
+        time_history=tuple(t_hist),
+    )
+
+
+def _run(
     problem: Problem,
     X0: np.ndarray,
     *,

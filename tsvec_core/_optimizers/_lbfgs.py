@@ -8,6 +8,8 @@ unit sphere. The run stops when the relative decrease of V falls below ``tol`` o
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import jax_dataclasses as jdc
@@ -15,19 +17,28 @@ import optax
 
 from .. import _energy, _lie
 from .._problem import Problem
-from ._common import run_chunk
+from ._common import Best, ChunkTrace, run_chunk
+
+
+@jdc.pytree_dataclass
+class LbfgsParams:
+    tol: float | jax.Array = 1e-4  # stop below this relative decrease of V
+    memory: jdc.Static[int] = 10  # L-BFGS history length
 
 
 @jdc.pytree_dataclass
 class LbfgsState:
+    """:class:`_common.OptimizerState` of L-BFGS (one trajectory)."""
+
     X: jax.Array  # (1, T, 7)
     V: jax.Array  # (1,)
-    opt_state: optax.OptState
+    best: Best
     done: jax.Array  # (1,)
-    iters: jax.Array  # (1,)
+    iterations: jax.Array  # () int32
+    opt_state: optax.OptState
 
 
-def _solver(memory: int = 10) -> optax.GradientTransformationExtraArgs:
+def _solver(memory: int) -> optax.GradientTransformationExtraArgs:
     return optax.lbfgs(memory_size=memory)
 
 
@@ -35,42 +46,45 @@ def _fun(problem: Problem):
     return lambda params: _energy.energy(problem, _lie.normalize(params))
 
 
-def lbfgs_init(problem: Problem, X0: jax.Array, memory: int = 10) -> LbfgsState:
-    params = X0[0]
+def lbfgs_init(problem: Problem, params: LbfgsParams, X0: jax.Array) -> LbfgsState:
+    """State at the first trajectory of X0 (N, T, 7) (the others are not used)."""
+    x = X0[0]
+    V = _energy.energy(problem, x)[None]
     return LbfgsState(
         X=X0[:1],
-        V=_energy.energy(problem, params)[None],
-        opt_state=_solver(memory).init(params),
+        V=V,
+        best=Best.of(X0[:1], V),
         done=jnp.zeros((1,), bool),
-        iters=jnp.zeros((1,), jnp.int32),
+        iterations=jnp.int32(0),
+        opt_state=_solver(params.memory).init(x),
     )
 
 
 def lbfgs_chunk(
-    problem: Problem, state: LbfgsState, tol: jax.Array, n_steps: jax.Array, best, memory: int = 10
-):
+    problem: Problem, params: LbfgsParams, state: LbfgsState, n_steps: jax.Array
+) -> tuple[LbfgsState, ChunkTrace]:
     """Up to ``n_steps`` L-BFGS iterations (see :func:`_common.run_chunk` for the outputs)."""
     fun = _fun(problem)
-    solver = _solver(memory)
+    solver = _solver(params.memory)
     value_and_grad = optax.value_and_grad_from_state(fun)
 
     def step(s: LbfgsState) -> LbfgsState:
-        params = s.X[0]
-        value, grad = value_and_grad(params, state=s.opt_state)
+        x = s.X[0]
+        value, grad = value_and_grad(x, state=s.opt_state)
         updates, opt_state = solver.update(
-            grad, s.opt_state, params, value=value, grad=grad, value_fn=fun
+            grad, s.opt_state, x, value=value, grad=grad, value_fn=fun
         )
-        new = _lie.normalize(optax.apply_updates(params, updates))
+        new = _lie.normalize(optax.apply_updates(x, updates))
         V_new = fun(new)
         ok = jnp.isfinite(V_new)
         rel = (s.V[0] - V_new) / jnp.maximum(jnp.abs(s.V[0]), 1e-30)
-        stop = ~ok | (rel < tol)
-        return LbfgsState(
+        stop = ~ok | (rel < params.tol)
+        return dataclasses.replace(
+            s,
             X=jnp.where(ok, new[None], s.X),
             V=jnp.where(ok, V_new[None], s.V),
             opt_state=opt_state,
             done=s.done | stop,
-            iters=s.iters + 1,
         )
 
-    return run_chunk(step, state, n_steps, best)
+    return run_chunk(step, state, n_steps)

@@ -58,7 +58,15 @@ import jax_dataclasses as jdc
 
 from .. import _energy, _lie, _linalg
 from .._problem import Problem
-from ._common import MAP_BATCH, STEIN_BATCH, batched_energy, batched_linearize, run_chunk
+from ._common import (
+    MAP_BATCH,
+    STEIN_BATCH,
+    Best,
+    ChunkTrace,
+    batched_energy,
+    batched_linearize,
+    run_chunk,
+)
 from ._gn import GNParams, gn_step_one
 
 
@@ -89,29 +97,34 @@ class SteinParams:
 
 @jdc.pytree_dataclass
 class SteinState:
+    """:class:`_common.OptimizerState` of TSVEC / SE."""
+
     X: jax.Array  # (N, T, 7)
     V: jax.Array  # (N,)
-    mu: jax.Array  # (N,) damping per particle
-    it: jax.Array  # () iterations done
-    phase: jax.Array  # () 0 = Stein, 1 = polish (independent damped GN)
+    best: Best
     done: jax.Array  # () stopping rule met
+    iterations: jax.Array  # () int32 iterations done
+    mu: jax.Array  # (N,) damping per particle
+    phase: jax.Array  # () 0 = Stein, 1 = polish (independent damped GN)
     best_V: jax.Array  # () lowest V seen
     V_ref: jax.Array  # () lowest V seen at the last window check
     gn_done: jax.Array  # (N,) polish: GN's own stopping rule met
     interaction: jax.Array  # () max_{i≠j} k_ij at the last Stein step (1 before the first)
 
 
-def stein_init(problem: Problem, X0: jax.Array, params: SteinParams) -> SteinState:
+def stein_init(problem: Problem, params: SteinParams, X0: jax.Array) -> SteinState:
+    """State at the particles X0 (N, T, 7): Stein phase, damping ``params.damping``."""
     N = X0.shape[0]
     V = batched_energy(problem, X0)
     best = jnp.min(jnp.where(jnp.isfinite(V), V, jnp.inf))
     return SteinState(
         X=X0,
         V=V,
-        mu=jnp.full((N,), params.damping, X0.dtype),
-        it=jnp.int32(0),
-        phase=jnp.int32(0),
+        best=Best.of(X0, V),
         done=jnp.bool_(False),
+        iterations=jnp.int32(0),
+        mu=jnp.full((N,), params.damping, X0.dtype),
+        phase=jnp.int32(0),
         best_V=best,
         V_ref=best,
         gn_done=jnp.zeros((N,), bool),
@@ -235,7 +248,7 @@ def _stein_phase(problem: Problem, state: SteinState, params: SteinParams) -> St
     band_all = jax.vmap(_energy.gn_band)(lin)  # (N, T, 3, 6, 6)
     U_all = jax.vmap(_energy.lowrank_factor)(lin)  # (N, S, T, 6)
     hl = jnp.asarray(params.repulsion_half_life, X.dtype)
-    beta = jnp.where(hl > 0, 0.5 ** (state.it.astype(X.dtype) / jnp.maximum(hl, 1e-9)), 1.0)
+    beta = jnp.where(hl > 0, 0.5 ** (state.iterations.astype(X.dtype) / jnp.maximum(hl, 1e-9)), 1.0)
     alpha, k_other = stein_directions(params, X, g, band_all, U_all, state.mu, beta)
     X_try = _lie.normalize(_lie.rplus(X, params.step * alpha))
     V_try = batched_energy(problem, X_try)
@@ -260,7 +273,10 @@ def _polish_phase(problem: Problem, state: SteinState, params: SteinParams) -> S
 
 
 def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
-    """One iteration: a Stein step (or a polish step), then the phase/stopping bookkeeping."""
+    """One iteration: a Stein step (or a polish step), then the phase/stopping bookkeeping.
+
+    ``iterations`` is left to :func:`_common.run_chunk`, which adds the step once applied.
+    """
     if params.polish:
         s = jax.lax.cond(
             state.phase == 1,
@@ -270,7 +286,7 @@ def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> Stei
         )
     else:
         s = _stein_phase(problem, state, params)
-    it = s.it + 1
+    it = s.iterations + 1
     best = jnp.minimum(s.best_V, jnp.min(jnp.where(jnp.isfinite(s.V), s.V, jnp.inf)))
     window = jnp.asarray(params.stop_window, jnp.int32)
     check = (window > 0) & (it % jnp.maximum(window, 1) == 0)
@@ -290,7 +306,6 @@ def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> Stei
         finished, phase, gn_done = stagnated, s.phase, s.gn_done
     return dataclasses.replace(
         s,
-        it=it,
         phase=phase.astype(jnp.int32),
         done=s.done | finished,
         best_V=best,
@@ -299,6 +314,8 @@ def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> Stei
     )
 
 
-def stein_chunk(problem: Problem, state: SteinState, params: SteinParams, n_steps: jax.Array, best):
+def stein_chunk(
+    problem: Problem, params: SteinParams, state: SteinState, n_steps: jax.Array
+) -> tuple[SteinState, ChunkTrace]:
     """Up to ``n_steps`` Stein iterations (see :func:`_common.run_chunk` for the outputs)."""
-    return run_chunk(lambda s: stein_step(problem, s, params), state, n_steps, best)
+    return run_chunk(lambda s: stein_step(problem, s, params), state, n_steps)
