@@ -23,7 +23,9 @@ from ._io import save_colored_ply as save_colored_ply
 from ._lie import so3_matrix_from_wxyz as so3_matrix_from_wxyz
 from ._lie import so3_wxyz_from_matrix as so3_wxyz_from_matrix
 from ._metrics import trajectory_metrics as trajectory_metrics
-from ._plan import METHODS as METHODS
+from ._optimizers._registry import METHODS as METHODS
+from ._optimizers._registry import Method as Method
+from ._optimizers._registry import method_spec as method_spec
 from ._plan import PLAN_BOUNDS as PLAN_BOUNDS
 from ._plan import VARIANTS as VARIANTS
 from ._plan import PlanConfig as PlanConfig
