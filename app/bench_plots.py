@@ -23,18 +23,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Line3DCollection  # noqa: E402
 
-from app.bench import METHOD_LABEL, METHOD_ORDER  # noqa: E402
+from app.bench import METHOD_COLOR, METHOD_LABEL, METHOD_ORDER  # noqa: E402
 
-METHOD_COLOR = {
-    "lbfgs": "#8c564b",
-    "ipopt": "#9467bd",
-    "gn": "#1f77b4",
-    "se": "#7f7f7f",
-    "batch-gn": "#ff7f0e",
-    "tsvec-paper": "#e377c2",
-    "tsvec": "#d62728",
-}
-# Method order and labels: the bench's own (one list of the benchmark entries).
+# Method order, labels and colours: the bench's own (one table of the benchmark entries).
 ORDER, LABEL = METHOD_ORDER, METHOD_LABEL
 
 

@@ -17,7 +17,7 @@ measured speed-up):
   preparation and the compiled programs across nodes and across invocations;
 * **one task per run** (:func:`_run_task`) with its resource request (``--ray-cpus-per-run``,
   default 1; ``--ray-gpus-per-run``, default 1 when the cluster has GPUs): it plans with the
-  settings the driver built with :func:`app.bench._plan_config` and returns the run's record,
+  settings the driver built with :func:`app.bench.run_config` and returns the run's record,
   history and trajectory — workers write nothing, so a cluster without a shared filesystem works;
 * **the driver** writes each run's files (:func:`app.bench.write_run`, the same ``--out`` layout
   as the in-process path) as soon as its result arrives, so a finished run is on disk even if the
@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from app import bench
+from app.scenes import scene_label
 
 INSTALL_HINT = "--ray needs Ray, the optional extra tsvec[cluster]: pip install 'tsvec[cluster]'"
 
@@ -321,7 +322,7 @@ class RayProgress:
 
 
 def _fmt(s: float) -> str:
-    return bench._fmt_s(s) if math.isfinite(s) else "?"
+    return bench.format_seconds(s) if math.isfinite(s) else "?"
 
 
 def failed_record(key: Key, cfg, error: str, scene_info: dict[str, Any] | None) -> dict[str, Any]:
@@ -463,7 +464,7 @@ def run_on_ray(
                         raise TsvecInputError(info["input_error"])
                     scene_info[scene] = info
                     np.savez_compressed(
-                        out / "scenes" / f"{bench.scene_label(scene)}.npz", **info["cloud"]
+                        out / "scenes" / f"{scene_label(scene)}.npz", **info["cloud"]
                     )
                     progress.print(f"{info['line']} on {info['where']}")
                     continue

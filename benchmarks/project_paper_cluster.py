@@ -51,7 +51,7 @@ def run_costs(costs: dict[str, tuple[float, float]], methods: list[str]) -> list
     runs = []
     for scene in bench.BENCH_SCENES:
         for m in methods:
-            cfg = bench._plan_config(profile, m, scene, 0, {})
+            cfg = bench.run_config(profile, m, scene, 0, {})
             base = bench.core_method(m)
             paper = bench.PAPER_TABLE.get(scene, {}).get(m)
             if base in ("gn", "batch-gn", "lbfgs"):

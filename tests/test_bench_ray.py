@@ -98,10 +98,10 @@ def test_a_run_failing_on_the_worker_is_retried_then_reported(tmp_path, ray_sess
     good = ("builtin:pot", "gn", 0)
     bad = ("builtin:pot", "tsvec", 0)
     configs = {
-        good: bench._plan_config(profile, "gn", good[0], 0, {}),
+        good: bench.run_config(profile, "gn", good[0], 0, {}),
         # iters=-1 only fails in plan() on the worker (the preparation's one-iteration warm-up
         # replaces iters, so the scene itself prepares fine).
-        bad: dataclasses.replace(bench._plan_config(profile, "tsvec", bad[0], 0, {}), iters=-1),
+        bad: dataclasses.replace(bench.run_config(profile, "tsvec", bad[0], 0, {}), iters=-1),
     }
     assert isinstance(configs[bad], PlanConfig)
     for sub in ("runs", "histories", "trajectories", "plots", "scenes"):
