@@ -27,7 +27,7 @@ sys.path.insert(0, str(REPO))
 
 from app.robot import default_placement, load_panda, replay_ik  # noqa: E402
 from app.robot._ik import find_collisions  # noqa: E402
-from app.robot._model import _mat_to_quat  # noqa: E402
+from tsvec_core import so3_wxyz_from_matrix  # noqa: E402
 
 R_POT, H_POT = 0.11, 0.161
 
@@ -44,7 +44,7 @@ def pot_path(T: int) -> tuple[trimesh.Trimesh, np.ndarray]:
     n = np.stack([np.cos(phi), np.zeros(T), np.sin(phi)], 1)
     x = np.tile([0.0, 1.0, 0.0], (T, 1))
     R = np.stack([x, np.cross(n, x), n], -1)
-    return mesh, np.concatenate([p, _mat_to_quat(R)], 1)
+    return mesh, np.concatenate([so3_wxyz_from_matrix(R), p], 1)  # wxyz_xyz, mesh frame
 
 
 def main() -> None:
@@ -76,7 +76,7 @@ def main() -> None:
             best = (per_wp, r1.solve_time_s, res)
     per_wp, first, res = best
     t0 = time.perf_counter()
-    hits = find_collisions(model, res.q, pl.T_base_object)
+    hits = find_collisions(model, res.q, pl.T_base_mesh)
     coll = (time.perf_counter() - t0) / len(poses)
     print(f"T = {len(poses)} waypoints, path length {res.t[-1] * 0.05:.3f} m, pot (convex)")
     print(f"first waypoint (approach, {1 + model_seeds()} seeds): {first * 1e3:.1f} ms")
@@ -121,10 +121,10 @@ def bench_suggest(plan: str, mesh_path: str, budget: float) -> None:
         f"{(rm.counts > 0).mean():.1%} of {rm.counts.size} cells), load from cache {load:.2f} s; "
         f"object distance grid {grid:.2f} s"
     )
-    sug = suggest_placement(model, traj.poses, start, time_budget_s=budget)
+    sug = suggest_placement(model, traj.Ts_mesh_waypoint, start, time_budget_s=budget)
     (n0, e0), (n1, e1) = placement_measure(sug.start_report), placement_measure(sug.report)
     stages = ", ".join(f"{k} {v:.2f} s" for k, v in sug.stage_s.items())
-    print(f"plan {plan}: {len(traj.poses)} waypoints, budget {budget:g} s")
+    print(f"plan {plan}: {len(traj.Ts_mesh_waypoint)} waypoints, budget {budget:g} s")
     print(f"suggestion: {sug.seconds:.2f} s ({stages})")
     print(
         f"unreachable waypoints: default {n0} -> suggested {n1} (mean error {e0:.2f} -> "
@@ -142,7 +142,7 @@ def bench_video(plan: str, mesh_path: str) -> None:
     mesh = trimesh.load(mesh_path, force="mesh")
     model = load_panda(0.10, object_mesh=mesh)
     pl = default_placement(mesh.bounds, 1.0)
-    res = replay_ik(model, pl, traj.poses[:60])
+    res = replay_ik(model, pl, traj.Ts_mesh_waypoint[:60])
     import tempfile
 
     with tempfile.TemporaryDirectory() as d:

@@ -66,7 +66,7 @@ def studio(tmp_path_factory):
     )
     # The paper's update runs to the iteration cap ("robust" may converge and stop before the
     # test's Cancel); set before the scene loads, so that the JIT warm-up compiles this one.
-    s._variant_dd.value = "paper"
+    s.ui.variant_dd.value = "paper"
     yield s
     s.close()
 
@@ -117,7 +117,7 @@ def test_studio_in_browser(studio):
             page.get_by_role("button", name="Load scene").wait_for(timeout=60_000)
 
             # ---- the panel's tabs fit one row (a Robot tab on a second row was a bug) ------
-            want = ["Scene", "Paint", "Plan", "Runs", "Robot"][: len(studio._tabs.labels)]
+            want = ["Scene", "Paint", "Plan", "Runs", "Robot"][: len(studio.tabs.labels)]
             tabs = page.get_by_role("tab")
             _wait(lambda: tabs.count() >= len(want), 30, "the tab strip")
             names = [
@@ -130,7 +130,7 @@ def test_studio_in_browser(studio):
             client = _wait(
                 lambda: next(iter(studio.server.get_clients().values()), None), 10, "client"
             )
-            _wait(lambda: studio._tabs.get(client.client_id) == "Scene", 30, "the tab report")
+            _wait(lambda: studio.tabs.get(client.client_id) == "Scene", 30, "the tab report")
             assert not page.get_by_text("tsvec-active-tab").first.is_visible()
 
             # ---- pick the built-in pot --------------------------------------------------
@@ -139,16 +139,16 @@ def test_studio_in_browser(studio):
             page.get_by_role("button", name="Load scene").click()
             _wait(
                 lambda: (
-                    studio.prepared is not None
-                    and studio.shown_generation == studio.prepared.generation
+                    studio.session.prepared is not None
+                    and studio.shown_generation == studio.session.prepared.generation
                 ),
                 120,
                 "the pot's points",
             )
-            assert studio.prepared.source.key == pot.key
+            assert studio.session.prepared.source.key == pot.key
 
             # ---- set a known camera and paint by clicking on the canvas ------------------
-            pts = np.asarray(studio.prepared.scene.points)
+            pts = np.asarray(studio.session.prepared.scene.points)
             center = 0.5 * (pts.min(0) + pts.max(0))
             up = np.array([0.0, 1.0, 0.0])
             eye = center + np.array([0.0, 0.3, 1.3])
@@ -169,7 +169,7 @@ def test_studio_in_browser(studio):
             def camera_sees_target():
                 # The orientation may arrive a moment after the position (loaded machine).
                 c = CameraView.from_viser(client.camera)
-                h = studio.picker.pick(*c.ray(tuple(c.project(target[None])[0][0])))
+                h = studio.session.picker.pick(*c.ray(tuple(c.project(target[None])[0][0])))
                 ok = h is not None and np.linalg.norm(h.point - target) < 0.02
                 return (c, h) if ok else None
 
@@ -179,11 +179,11 @@ def test_studio_in_browser(studio):
             box = page.locator("canvas").first.bounding_box()
             x, y = box["x"] + uv[0] * box["width"], box["y"] + uv[1] * box["height"]
             page.get_by_role("tab", name="Paint").click()
-            _wait(lambda: studio._tabs.get(client.client_id) == "Paint", 30, "the Paint tab")
-            studio._radius.value = 0.12
+            _wait(lambda: studio.tabs.get(client.client_id) == "Paint", 30, "the Paint tab")
+            studio.ui.radius.value = 0.12
             page.mouse.click(x, y)
-            _wait(lambda: studio.editor.n_painted > 0, 10, "painted points after the click")
-            painted = pts[np.asarray(studio.editor.roi) > 0.1]
+            _wait(lambda: studio.session.editor.n_painted > 0, 10, "painted points after the click")
+            painted = pts[np.asarray(studio.session.editor.roi) > 0.1]
             # The brush landed where the pixel says: every painted point is within the radius
             # of the predicted hit, up to 0.01 object units (~3 px: the click is rounded to
             # whole pixels and the browser's camera state to float32).
@@ -191,12 +191,12 @@ def test_studio_in_browser(studio):
             assert d.max() <= 0.12 + 0.01 and len(painted) >= 20, (d.max(), len(painted))
             time.sleep(0.4)  # the viewer throttles clicks
             page.mouse.click(x + 40, y)  # a second dab next to it
-            _wait(lambda: studio.editor.n_painted > len(painted), 10, "the second dab")
+            _wait(lambda: studio.session.editor.n_painted > len(painted), 10, "the second dab")
             # The brush sphere is in this browser's scene on the Paint tab; the ROI patch too.
             assert "/paint/cursor" in _node_names(client.scene)
             assert "/scene/roi" in _node_names(studio.server.scene)
             if DOCS_SHOTS:
-                studio._radius.value = studio._default_radius()
+                studio.ui.radius.value = studio.brush.default_radius()
                 for k in range(1, 7):  # a band of dabs for the picture (clicks are throttled)
                     time.sleep(0.4)
                     page.mouse.click(x - 45 * k + 150, y + 6 * k - 20)
@@ -210,12 +210,12 @@ def test_studio_in_browser(studio):
             page.get_by_role("tab", name="Plan").click()
             # Another tab: the brush sphere leaves this browser's scene, clicks do not paint.
             _wait(lambda: "/paint/cursor" not in _node_names(client.scene), 30, "no cursor")
-            assert studio._tabs.get(client.client_id) == "Plan"
-            n_roi = studio.editor.n_painted
+            assert studio.tabs.get(client.client_id) == "Plan"
+            n_roi = studio.session.editor.n_painted
             time.sleep(0.4)  # the viewer throttles clicks
             page.mouse.click(x - 80, y)  # unpainted surface, but not the Paint tab
             time.sleep(1.5)
-            assert studio.editor.n_painted == n_roi, "a click painted outside the Paint tab"
+            assert studio.session.editor.n_painted == n_roi, "a click painted outside the Paint tab"
             page.get_by_role("button", name="Plan", exact=True).click()
             n0 = _wait(
                 lambda: _live_update_number(page) >= 1 and _live_update_number(page),
@@ -232,8 +232,8 @@ def test_studio_in_browser(studio):
             plot.scroll_into_view_if_needed()
             plot.screenshot(path=str(ARTIFACTS / "browser_vplot.png"))  # its top tick label
             page.get_by_role("button", name="Cancel", exact=True).click()
-            _wait(lambda: len(studio.runs) >= 1, 60, "the cancelled run")
-            first = studio.runs[0]
+            _wait(lambda: len(studio.session.runs) >= 1, 60, "the cancelled run")
+            first = studio.session.runs[0]
             assert first.cancelled and first.iterations < 4000, (first.status, first.iterations)
             # The cancelled run is shown as a result (its best path).
             _wait(lambda: "/result/best" in _node_names(studio.server.scene), 10, "its path")
@@ -248,11 +248,11 @@ def test_studio_in_browser(studio):
             assert not {n for n in nodes if n.startswith("/result")}, nodes
 
             # ---- plan #3 replaces #2 (latest wins) and runs to the end ---------------------
-            studio._iters.value = 30
+            studio.ui.iters.value = 30
             page.get_by_role("button", name="Plan", exact=True).click()
-            _wait(lambda: len(studio.runs) >= 3, 120, "the finished run")
-            assert studio.runs[1].cancelled
-            run = studio.runs[2]
+            _wait(lambda: len(studio.session.runs) >= 3, 120, "the finished run")
+            assert studio.session.runs[1].cancelled
+            run = studio.session.runs[2]
             assert not run.cancelled and run.iterations == 30, (run.status, run.iterations)
             assert np.all(np.isfinite(run.best_poses))
             # Its result replaces the live drawing (_add_run lists the run, then redraws).
@@ -267,12 +267,13 @@ def test_studio_in_browser(studio):
             out = ARTIFACTS / "browser_trajectory.json"
             dl.value.save_as(str(out))
             traj = load_trajectory(out)
-            assert traj.poses.shape == (30, 7) and np.all(np.isfinite(traj.poses))
+            T = traj.Ts_mesh_waypoint
+            assert T.shape == (30, 7) and np.all(np.isfinite(T))
             assert traj.method == "tsvec"
             # Mesh frame, metres: the pot is 0.22 m wide, so positions lie within ~0.2 m of it.
-            sc = studio.prepared.scene
-            expect = np.asarray(run.best_poses)[:, 4:] * float(sc.scale) + np.asarray(sc.offset)
-            np.testing.assert_allclose(traj.poses[:, :3], expect, atol=1e-5)
+            sc = studio.session.prepared.scene
+            expect = sc.to_mesh(np.asarray(run.best_poses)[:, 4:])
+            np.testing.assert_allclose(T[:, 4:], expect, atol=1e-5)
             page.screenshot(path=str(ARTIFACTS / "browser_studio.png"))
 
             # ---- the Plan tab names the active preset --------------------------------------
@@ -282,7 +283,7 @@ def test_studio_in_browser(studio):
             page.get_by_role("button", name="Fast (CPU)", exact=True).click()
             _wait(lambda: "Preset: Fast (CPU) for tsvec" in body(), 20, "the preset line")
             particles = page.get_by_label("Particles", exact=True)
-            particles.fill(str(int(studio._n_particles.value) + 1))
+            particles.fill(str(int(studio.ui.n_particles.value) + 1))
             particles.press("Tab")
             _wait(lambda: "Particles edited" in body(), 20, "the preset line after an edit")
             assert "Preset: custom (Fast (CPU) with Particles edited)" in body()

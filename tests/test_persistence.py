@@ -184,7 +184,8 @@ def test_kill_during_plan_keeps_finished_results(dirs):
         "trajectory.json", "metrics.json", "config.json", "roi.ply", "arrays.npz"
     }  # fmt: skip
     traj = load_trajectory(first / "trajectory.json")
-    assert traj.poses.shape == (8, 7) and np.all(np.isfinite(traj.poses))
+    T = traj.Ts_mesh_waypoint
+    assert T.shape == (8, 7) and np.all(np.isfinite(T))
     assert traj.particles is not None and traj.particles.shape == (2, 8, 7)
     cfg = json.loads((first / "config.json").read_text())
     assert cfg["request"]["n_particles"] == 2 and cfg["request"]["steps"] == 8

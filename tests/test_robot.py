@@ -29,7 +29,8 @@ from app.robot import (
     suggest_placement,
     unit_scale,
 )
-from app.robot._model import ASSET_DIR, _mat_to_quat, _quat_to_mat
+from app.robot._model import ASSET_DIR
+from tsvec_core import so3_matrix_from_wxyz, so3_wxyz_from_matrix
 from tsvec_core._errors import TsvecInputError
 
 POT_R, POT_H = 0.11, 0.161
@@ -44,7 +45,8 @@ def _pot_mesh() -> trimesh.Trimesh:
 
 def _letter_poses(T: int = 100) -> np.ndarray:
     """An "S"-like stroke on the pot side facing −x of the mesh frame (the robot side in the
-    default placement): positions on the surface, z = outward normal, x = the pot axis."""
+    default placement): ``Ts_mesh_waypoint`` (T, 7) wxyz_xyz, positions on the surface,
+    z = outward normal, x = the pot axis."""
     u = np.linspace(0.0, 1.0, T)
     s = 0.04 * np.sin(2 * np.pi * u)  # arc length (m) around the axis
     h = 0.05 * (2 * u - 1) + 0.01 * np.sin(6 * np.pi * u)  # height along the axis
@@ -53,7 +55,7 @@ def _letter_poses(T: int = 100) -> np.ndarray:
     n = np.stack([np.cos(phi), np.zeros(T), np.sin(phi)], 1)
     x = np.tile([0.0, 1.0, 0.0], (T, 1))
     R = np.stack([x, np.cross(n, x), n], -1)
-    return np.concatenate([p, _mat_to_quat(R)], 1)
+    return np.concatenate([so3_wxyz_from_matrix(R), p], 1)
 
 
 @pytest.fixture(scope="module")
@@ -98,11 +100,11 @@ def test_orientation_mapping_points_pen_into_surface(pot):
     poses = _letter_poses(10)
     pl = default_placement(pot.bounds, 1.0)
     tg = poses_to_tool_targets(pl, poses)
-    R_pose = pl.rotation @ _quat_to_mat(poses[:, 3:])
-    R_tool = _quat_to_mat(tg[:, :4])
+    R_pose = pl.rotation @ so3_matrix_from_wxyz(poses[:, :4])
+    R_tool = so3_matrix_from_wxyz(tg[:, :4])
     np.testing.assert_allclose(R_tool[:, :, 2], -R_pose[:, :, 2], atol=1e-9)
     np.testing.assert_allclose(R_tool[:, :, 0], R_pose[:, :, 0], atol=1e-9)
-    np.testing.assert_allclose(tg[:, 4:], pl.to_base(poses[:, :3]), atol=1e-12)
+    np.testing.assert_allclose(tg[:, 4:], pl.to_base(poses[:, 4:]), atol=1e-12)
     # default placement: the pot stands upright (mesh +y -> base +z), its side faces the robot
     c = pl.to_base(np.zeros((1, 3)))[0]
     assert abs(c[0] - 0.5) < 1e-9 and abs(c[1]) < 1e-9
@@ -123,7 +125,7 @@ def test_ik_tracks_letter_on_pot(replay, pot):
     assert res.max_velocity_ratio <= 1.0 + 1e-6
     assert np.all(np.diff(res.t) > 0)
     # time stamps follow the tool speed (0.05 m/s): duration ≈ path length / speed
-    length = np.linalg.norm(np.diff(placement.to_base(poses[:, :3]), axis=0), axis=1).sum()
+    length = np.linalg.norm(np.diff(placement.to_base(poses[:, 4:]), axis=0), axis=1).sum()
     assert abs(res.t[-1] - length / 0.05) < 0.05 * res.t[-1]
 
 
@@ -151,7 +153,7 @@ def test_collision_detected_when_pen_pushed_into_object(model, pot):
     res = replay_ik(model, pl, poses)
     from app.robot import find_collisions
 
-    hits = find_collisions(model, res.q, moved.T_base_object)
+    hits = find_collisions(model, res.q, moved.T_base_mesh)
     assert hits and all(h[2] == "object" for h in hits)
     assert any(h[1] == "pen_shaft" for h in hits)
 
@@ -210,7 +212,7 @@ def test_visuals_and_body_poses():
     wxyz, xyz = poses["pen"]
     tip_body = np.array([0, 0, vis["pen"].vertices[:, 2].max()])
     _, p_tool = m.tool_pose(q)
-    np.testing.assert_allclose(_quat_to_mat(wxyz) @ tip_body + xyz, p_tool, atol=1e-9)
+    np.testing.assert_allclose(so3_matrix_from_wxyz(wxyz) @ tip_body + xyz, p_tool, atol=1e-9)
 
 
 def test_units_and_placement_parsing(pot):
@@ -230,12 +232,13 @@ def test_units_and_placement_parsing(pot):
 
 
 def _write_traj(path, poses, units="m"):
+    """A trajectory file by hand (its rows are ``[x, y, z, qw, qx, qy, qz]``)."""
     doc = {
         "format": "tsvec-trajectory",
         "version": 1,
         "units": units,
         "frame": "object",
-        "poses": poses.tolist(),
+        "poses": np.concatenate([poses[:, 4:], poses[:, :4]], 1).tolist(),
         "method": "tsvec",
         "scene": {"name": "pot"},
     }
@@ -255,7 +258,7 @@ def test_cli_ik(tmp_path, pot, capsys):
     assert "position error" in text and "reachable: yes" in text
     assert load_joint_json(out).q.shape == (40, 7) and load_joint_csv(csvp).q.shape == (40, 7)
     # mm trajectory: same path scaled, same joints
-    _write_traj(tmp_path / "mm.json", np.concatenate([poses[:, :3] * 1e3, poses[:, 3:]], 1), "mm")
+    _write_traj(tmp_path / "mm.json", np.concatenate([poses[:, :4], poses[:, 4:] * 1e3], 1), "mm")
     pot_mm = pot.copy()
     pot_mm.apply_scale(1e3)
     pot_mm.export(tmp_path / "pot_mm.obj")
@@ -397,12 +400,12 @@ def test_suggestion_is_never_worse_than_the_start(model, pot):
     # already reachable: no search, the start comes back
     sug = suggest_placement(model, poses, start)
     assert sug.found and not sug.improved and sug.verified == 0
-    np.testing.assert_array_equal(sug.placement.T_base_object, start.T_base_object)
+    np.testing.assert_array_equal(sug.placement.T_base_mesh, start.T_base_mesh)
     # no time for any candidate: the (bad) start comes back, marked as not improved
     bad = start.moved((0.45, 0.0, 0.0))
     sug = suggest_placement(model, poses, bad, time_budget_s=0.0)
     assert not sug.improved and sug.verified == 0
-    np.testing.assert_array_equal(sug.placement.T_base_object, bad.T_base_object)
+    np.testing.assert_array_equal(sug.placement.T_base_mesh, bad.T_base_mesh)
     assert sug.report is sug.start_report
 
 
@@ -413,13 +416,13 @@ def test_auto_placement_beats_the_default_on_the_pot_plan(pot_plan):
 
     traj, mesh, model = pot_plan
     start = default_placement(mesh.bounds, 1.0)
-    sug = suggest_placement(model, traj.poses, start, time_budget_s=8.0)
+    sug = suggest_placement(model, traj.Ts_mesh_waypoint, start, time_budget_s=8.0)
     n0, _ = placement_measure(sug.start_report)
     n1, _ = placement_measure(sug.report)
-    assert n0 > 0.2 * len(traj.poses)  # the default really is bad (67 of 200 here)
+    assert n0 > 0.2 * len(traj.Ts_mesh_waypoint)  # the default really is bad (67 of 200 here)
     assert sug.improved and n1 < 0.6 * n0, sug.summary()
     # the reported figures are the real IK's at the returned placement (not the proxy's)
-    again = check_reachability(model, sug.placement, traj.poses)
+    again = check_reachability(model, sug.placement, traj.Ts_mesh_waypoint)
     assert placement_measure(again)[0] == n1
     # upright (mesh +y still up) and the object stands on or above the table
     np.testing.assert_allclose(sug.placement.rotation @ [0, 1, 0], [0, 0, 1], atol=1e-9)

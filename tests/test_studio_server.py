@@ -137,58 +137,58 @@ def fake_plan(monkeypatch):
 
 
 def _top_ray(studio):
-    pts = np.asarray(studio.prepared.scene.points)
+    pts = np.asarray(studio.session.prepared.scene.points)
     c = 0.5 * (pts.min(0) + pts.max(0))
     return c + np.array([0.0, 0.0, 2.0]), np.array([0.0, 0.0, -1.0]), pts
 
 
 def _paint_top(studio, radius=0.15):
-    studio.editor.clear()
-    studio._radius_units.value = "object units"
-    studio._radius.value = radius
+    studio.session.editor.clear()
+    studio.ui.radius_units.value = "object units"
+    studio.ui.radius.value = radius
     o, d, _ = _top_ray(studio)
     return studio.paint_ray(o, d)
 
 
 def test_scene_is_loaded_unpainted(studio):
-    p = studio.prepared
+    p = studio.session.prepared
     assert p.scene.name == "box" and p.scene.units == "m"
     assert p.scene.scale == pytest.approx(0.2, rel=1e-6)
-    assert p.sdf is not None and studio.editor.n_painted == 0
-    assert "1200 points" in studio._scene_md.content
-    assert "200.00 mm × 100.00 mm × 50.00 mm" in studio._scene_md.content
-    assert studio._units_dd.value == "m"
+    assert p.sdf is not None and studio.session.editor.n_painted == 0
+    assert "1200 points" in studio.ui.scene_md.content
+    assert "200.00 mm × 100.00 mm × 50.00 mm" in studio.ui.scene_md.content
+    assert studio.ui.units_dd.value == "m"
 
 
 def test_paint_hit_radius_erase_undo(studio):
     o, d, pts = _top_ray(studio)
     n = _paint_top(studio, radius=0.1)
-    hit = studio.picker.pick(o, d)
+    hit = studio.session.picker.pick(o, d)
     assert hit.point[2] == pytest.approx(pts[:, 2].max(), abs=1e-6)
-    painted = np.asarray(studio.editor.roi) > 0.1
+    painted = np.asarray(studio.session.editor.roi) > 0.1
     dist = np.linalg.norm(pts - hit.point, axis=1)
     assert n == painted.sum() > 5
     np.testing.assert_array_equal(
-        painted, (dist <= 0.1) & (studio.prepared.scene.normals[:, 2] > 0)
+        painted, (dist <= 0.1) & (studio.session.prepared.scene.normals[:, 2] > 0)
     )
     # Brush in mm: 10 mm on a 200 mm box is 0.05 object units.
-    studio._radius_units.value = "mm"
-    studio._radius.value = 10.0
-    assert studio._radius_object() == pytest.approx(0.05)
+    studio.ui.radius_units.value = "mm"
+    studio.ui.radius.value = 10.0
+    assert studio.brush.radius_object() == pytest.approx(0.05)
     studio.paint_ray(o, d, erase=True)
-    after = np.asarray(studio.editor.roi) > 0.1
+    after = np.asarray(studio.session.editor.roi) > 0.1
     assert not after[dist <= 0.05].any() and after[(dist > 0.06) & painted].all()
     # A miss changes nothing.
     assert studio.paint_ray(o + np.array([5.0, 0, 0]), d) == 0
-    studio._edit_group.value = "Undo"  # a server-side click on the button group's "Undo"
-    assert (np.asarray(studio.editor.roi) > 0.1).sum() == n
-    studio._radius_units.value = "object units"
+    studio.ui.edit_group.value = "Undo"  # a server-side click on the button group's "Undo"
+    assert (np.asarray(studio.session.editor.roi) > 0.1).sum() == n
+    studio.ui.radius_units.value = "object units"
 
 
 def test_rect_select_uses_the_clients_camera(studio):
     from app.studio.painting import CameraView
 
-    studio.editor.clear()
+    studio.session.editor.clear()
     _, _, pts = _top_ray(studio)
     c = 0.5 * (pts.min(0) + pts.max(0))
     cam = CameraView.look_at(c + [0, 0, 2.0], c, up=[0, 1, 0], fov=0.8, aspect=1.5)
@@ -201,26 +201,26 @@ def test_rect_select_uses_the_clients_camera(studio):
         screen_min=(0.0, 0.0),
         screen_max=(0.5, 1.0),
     )
-    studio._paint_mode.value = "Paint"
+    studio.ui.paint_mode.value = "Paint"
     studio._on_rect(event)
-    sel = np.asarray(studio.editor.roi) > 0.1
+    sel = np.asarray(studio.session.editor.roi) > 0.1
     top = pts[:, 2] > pts[:, 2].max() - 1e-6
     assert sel.sum() > 20
     # Left half of the image = -x half; only the visible top face.
     assert np.all(top[sel]) and np.all(pts[sel, 0] <= c[0] + 1e-6)
-    studio._paint_mode.value = "Erase"
+    studio.ui.paint_mode.value = "Erase"
     studio._on_rect(event)
-    assert studio.editor.n_painted == 0
-    studio._paint_mode.value = "Paint"
+    assert studio.session.editor.n_painted == 0
+    studio.ui.paint_mode.value = "Paint"
 
 
 def test_empty_roi_and_bad_params_are_refused(studio):
-    studio.editor.clear()
+    studio.session.editor.clear()
     with pytest.raises(TsvecInputError, match="region of interest is empty: paint"):
         studio.submit_plan(studio.plan_request())
     # Through the button callback: a notification, no exception, no job.
     before = len(studio.notes)
-    studio._plan_btn.value = True  # server-side click runs the callback synchronously
+    studio.ui.plan_btn.value = True  # server-side click runs the callback synchronously
     assert any("paint" in b for _, b, e in studio.notes[before:] if e)
     assert not studio.worker.busy("plan")
     _paint_top(studio)
@@ -241,40 +241,40 @@ def test_plan_streams_cancel_latest_wins_and_download(studio, fake_plan, tmp_pat
     from tsvec_core._trajectory_io import load_trajectory
 
     _paint_top(studio)
-    n_runs = len(studio.runs)
+    n_runs = len(studio.session.runs)
     slow = fake_plan(chunks=400, dt=0.02)
     req = dataclasses.replace(studio.plan_request(), iters=400, steps=12, n_particles=3)
     studio.submit_plan(req)
     draws0 = studio.draw_count
     _wait(lambda: studio.draw_count >= draws0 + 2, 20, "two live redraws")
-    assert "Iteration" in studio._live_md.content and "best V" in studio._live_md.content
-    assert not studio._cancel_btn.disabled
+    assert "Iteration" in studio.ui.live_md.content and "best V" in studio.ui.live_md.content
+    assert not studio.ui.cancel_btn.disabled
     # Latest wins: a second Plan stops the first at its next chunk.
     fast = fake_plan(chunks=3, dt=0.01)
     studio.submit_plan(dataclasses.replace(req, iters=30))
     assert studio.worker.wait_idle(30)
     assert fast.started.is_set() and slow.started.is_set()
-    first, second = studio.runs[n_runs], studio.runs[n_runs + 1]
+    first, second = studio.session.runs[n_runs], studio.session.runs[n_runs + 1]
     assert first.cancelled and first.iterations < 400
     assert not second.cancelled and second.iterations == 30
-    assert studio.selected_run is second and studio._cancel_btn.disabled
-    assert studio._run_dd.value == second.label and "(cancelled)" in first.label
-    assert f"#{second.run_id}" in studio._compare_md.content
-    assert "ROI covered" in studio._metrics_md.content
+    assert studio.selected_run() is second and studio.ui.cancel_btn.disabled
+    assert studio.ui.run_dd.value == second.label and "(cancelled)" in first.label
+    assert f"#{second.run_id}" in studio.ui.compare_md.content
+    assert "ROI covered" in studio.ui.metrics_md.content
     # Coverage heat map data: a density on the cloud.
-    assert second.coverage.shape == (len(studio.prepared.scene.points),)
+    assert second.coverage.shape == (len(studio.session.prepared.scene.points),)
     assert second.coverage.sum() == pytest.approx(1.0)
-    studio._color_dd.value = "Coverage − target"
-    studio._color_dd.value = "ROI"
+    studio.ui.color_dd.value = "Coverage − target"
+    studio.ui.color_dd.value = "ROI"
     # Downloads in all three formats load back with the core's loader (mesh frame, metres).
-    sc = studio.prepared.scene
+    sc = studio.session.prepared.scene
     for fmt in ("json", "csv", "npz"):
         name, data = studio.trajectory_file(second, fmt)
         assert name.endswith(f".{fmt}") and "box" in name
         (tmp_path / name).write_bytes(data)
         traj = load_trajectory(tmp_path / name)
-        expect = np.asarray(second.best_poses)[:, 4:] * sc.scale + np.asarray(sc.offset)
-        np.testing.assert_allclose(traj.poses[:, :3], expect, atol=1e-6)
+        expect = sc.to_mesh(np.asarray(second.best_poses)[:, 4:])
+        np.testing.assert_allclose(traj.Ts_mesh_waypoint[:, 4:], expect, atol=1e-6)
         assert traj.units == "m"
     # Cancel button.
     third = fake_plan(chunks=1000, dt=0.02)
@@ -282,9 +282,9 @@ def test_plan_streams_cancel_latest_wins_and_download(studio, fake_plan, tmp_pat
     assert third.started.wait(10)
     draws = studio.draw_count
     _wait(lambda: studio.draw_count > draws, 10, "the third plan's first redraw")
-    studio._cancel_btn.value = True
+    studio.ui.cancel_btn.value = True
     assert studio.worker.wait_idle(30)
-    assert studio.runs[-1].cancelled
+    assert studio.session.runs[-1].cancelled
 
 
 def test_plan_errors_keep_previous_result(studio, fake_plan):
@@ -292,20 +292,20 @@ def test_plan_errors_keep_previous_result(studio, fake_plan):
     fake_plan(chunks=2, dt=0.0)
     studio.submit_plan(studio.plan_request())
     assert studio.worker.wait_idle(30)
-    good = studio.selected_run
-    n_runs = len(studio.runs)
+    good = studio.selected_run()
+    n_runs = len(studio.session.runs)
     before = len(studio.notes)
     fake_plan(fail=RuntimeError("cyipopt is not installed"))
     studio.submit_plan(studio.plan_request())
     assert studio.worker.wait_idle(30)
     errs = [b for t, b, e in studio.notes[before:] if e]
     assert errs == ["RuntimeError: cyipopt is not installed"]
-    assert len(studio.runs) == n_runs and studio.selected_run is good
-    assert studio.worker.alive and "Ready." in studio._status_md.content
+    assert len(studio.session.runs) == n_runs and studio.selected_run() is good
+    assert studio.worker.alive and "Ready." in studio.ui.status.content
 
 
 def test_bad_uploads_leave_the_scene(studio):
-    scene_before = studio.prepared
+    scene_before = studio.session.prepared
     with pytest.raises(TsvecInputError, match="unsupported file type"):
         studio.upload_mesh("evil.exe", b"MZ...")
     with pytest.raises(TsvecInputError, match="over the 0.5 MB limit"):
@@ -314,35 +314,35 @@ def test_bad_uploads_leave_the_scene(studio):
     with pytest.raises(TsvecInputError, match="upload 'garbage.obj'"):
         studio.upload_mesh("../../garbage.obj", b"\x00\xff not a mesh \x00" * 10)
     assert studio.worker.wait_idle(60)
-    assert studio.prepared is scene_before
+    assert studio.session.prepared is scene_before
     assert not any(".." in p.name for p in studio.upload_dir.iterdir())
 
 
 def test_roi_export_import_round_trip(studio):
     _paint_top(studio, radius=0.2)
-    roi = np.asarray(studio.editor.roi).copy()
+    roi = np.asarray(studio.session.editor.roi).copy()
     name, data = studio.roi_file()
     assert name == "box_roi.ply" and data.startswith(b"ply")
-    studio.editor.clear()
+    studio.session.editor.clear()
     n = studio.import_roi(name, data)
-    np.testing.assert_allclose(studio.editor.roi, roi, atol=1 / 255)
+    np.testing.assert_allclose(studio.session.editor.roi, roi, atol=1 / 255)
     assert n == int((roi > 0.1).sum())
-    assert studio.editor.undo() and studio.editor.n_painted == 0
+    assert studio.session.editor.undo() and studio.session.editor.n_painted == 0
     with pytest.raises(TsvecInputError, match="expected a colored .ply"):
         studio.import_roi("roi.obj", b"v 0 0 0")
 
 
 def test_units_edit_rescales_exports_only(studio):
-    studio._units_dd.value = "mm"
-    studio._size_num.value = 200.0
+    studio.ui.units_dd.value = "mm"
+    studio.ui.size_num.value = 200.0
     studio._apply_units()
-    sc = studio.prepared.scene
+    sc = studio.session.prepared.scene
     assert sc.units == "mm" and sc.scale == pytest.approx(200.0)
-    assert "200.00 mm × 100.00 mm × 50.00 mm" in studio._scene_md.content
-    studio._units_dd.value = "m"
-    studio._size_num.value = 0.2
+    assert "200.00 mm × 100.00 mm × 50.00 mm" in studio.ui.scene_md.content
+    studio.ui.units_dd.value = "m"
+    studio.ui.size_num.value = 0.2
     studio._apply_units()
-    assert studio.prepared.scene.scale == pytest.approx(0.2)
+    assert studio.session.prepared.scene.scale == pytest.approx(0.2)
 
 
 def test_latest_scene_load_wins(studio):
@@ -351,4 +351,4 @@ def test_latest_scene_load_wins(studio):
     studio.load_source(a)
     studio.load_source(b)
     assert studio.worker.wait_idle(180)
-    assert studio.prepared.source.name == "box" and studio.prepared.sdf is not None
+    assert studio.session.prepared.source.name == "box" and studio.session.prepared.sdf is not None

@@ -6,20 +6,28 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from tsvec_core import TrajectoryFile, TsvecInputError, load_trajectory, save_trajectory
-from tsvec_core._trajectory_io import make_trajectory, mesh_to_object, object_to_mesh
+from tsvec_core import (
+    SceneConfig,
+    TrajectoryFile,
+    TsvecInputError,
+    load_trajectory,
+    make_trajectory,
+    prepare_scene,
+    save_trajectory,
+)
 
 
 def _poses(T=20, seed=0):
+    """(T, 7) random wxyz_xyz poses (the in-memory layout)."""
     rng = np.random.default_rng(seed)
     q = rng.normal(size=(T, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
-    return np.concatenate([rng.normal(size=(T, 3)), q], 1)
+    return np.concatenate([q, rng.normal(size=(T, 3))], 1)
 
 
 def _traj(**kw):
     base = dict(
-        poses=_poses(),
+        Ts_mesh_waypoint=_poses(),
         units="m",
         method="tsvec",
         config={"iters": 5},
@@ -35,7 +43,7 @@ def test_round_trip(tmp_path, ext):
     t = _traj(particles=np.stack([_poses(seed=1), _poses(seed=2)]) if ext != "csv" else None)
     p = save_trajectory(tmp_path / f"t.{ext}", t)
     back = load_trajectory(p)
-    np.testing.assert_allclose(back.poses, t.poses, atol=1e-8)
+    np.testing.assert_allclose(back.Ts_mesh_waypoint, t.Ts_mesh_waypoint, atol=1e-8)
     assert back.units == "m"
     if ext != "csv":
         assert back.method == "tsvec" and back.metrics["V"] == 0.1 and back.scene["name"] == "pot"
@@ -44,32 +52,54 @@ def test_round_trip(tmp_path, ext):
 
 
 def test_json_schema(tmp_path):
-    doc = json.loads(save_trajectory(tmp_path / "t.json", _traj()).read_text())
+    t = _traj()
+    doc = json.loads(save_trajectory(tmp_path / "t.json", t).read_text())
     assert doc["format"] == "tsvec-trajectory" and doc["version"] == 1
     assert doc["frame"] == "object" and len(doc["poses"][0]) == 7
     assert {"method", "config", "metrics", "scene", "units"} <= set(doc)
+    # The file's columns are [x, y, z, qw, qx, qy, qz] (memory: wxyz_xyz).
+    T0 = t.Ts_mesh_waypoint[0]
+    np.testing.assert_allclose(doc["poses"][0], np.concatenate([T0[4:], T0[:4]]), atol=1e-9)
 
 
-def test_object_mesh_transform_and_make_trajectory():
+@pytest.mark.parametrize("ext", ["csv", "npz"])
+def test_file_columns_are_xyz_then_quaternion(tmp_path, ext):
+    """CSV and NPZ store the same rows as JSON (the on-disk format does not change)."""
+    t = _traj()
+    p = save_trajectory(tmp_path / f"t.{ext}", t)
+    if ext == "csv":
+        first = p.read_text().splitlines()[2].split(",")
+        rows = np.array([[float(v) for v in first[1:]]])
+    else:
+        with np.load(p) as z:
+            rows = z["poses"][:1]
+    T0 = t.Ts_mesh_waypoint[0]
+    np.testing.assert_allclose(rows[0], np.concatenate([T0[4:], T0[:4]]), atol=1e-8)
+
+
+def test_scene_pose_transform_and_make_trajectory():
     rng = np.random.default_rng(0)
-    q = rng.normal(size=(5, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    wxyz_xyz = np.concatenate([q, rng.uniform(size=(5, 3))], 1)
-    offset, scale = np.array([1.0, -2.0, 0.5]), 0.22
-    rows = object_to_mesh(wxyz_xyz, offset, scale)
-    np.testing.assert_allclose(rows[:, :3], offset + scale * wxyz_xyz[:, 4:])
-    np.testing.assert_allclose(rows[:, 3:], q)
-    np.testing.assert_allclose(mesh_to_object(rows, offset, scale), wxyz_xyz, atol=1e-12)
+    pts = rng.uniform(size=(300, 3)) * [0.2, 0.1, 0.3] + [1.0, -2.0, 0.5]
+    cfg = SceneConfig(n_points=300, n_eig=8, laplacian_neighbors=10, knn_k=10)
+    scene = prepare_scene(pts, None, None, name="x", units="m", config=cfg)
+    Ts_object_waypoint = _poses(5)
+    Ts_mesh_waypoint = scene.poses_to_mesh(Ts_object_waypoint)
+    np.testing.assert_allclose(
+        Ts_mesh_waypoint[:, 4:], scene.offset + scene.scale * Ts_object_waypoint[:, 4:]
+    )
+    np.testing.assert_allclose(Ts_mesh_waypoint[:, :4], Ts_object_waypoint[:, :4])
+    back = scene.poses_to_object(Ts_mesh_waypoint)
+    np.testing.assert_allclose(back, Ts_object_waypoint, atol=1e-12)
     result = SimpleNamespace(
-        best_poses=wxyz_xyz,
-        particles=wxyz_xyz[None],
+        best_poses=Ts_object_waypoint,
+        particles=Ts_object_waypoint[None],
         method="gn",
         config={"iters": 1},
         metrics={"V": 1.0},
     )
-    scene = SimpleNamespace(offset=offset, scale=scale, units="m", name="x", sha256="0" * 64)
     t = make_trajectory(result, scene, include_particles=True)
-    assert t.particles.shape == (1, 5, 7) and t.scene["scale"] == scale
+    assert t.particles.shape == (1, 5, 7) and t.scene["scale"] == scene.scale
+    np.testing.assert_allclose(t.Ts_mesh_waypoint, Ts_mesh_waypoint)
 
 
 def _write(tmp_path, name, content):
@@ -122,6 +152,6 @@ def test_missing_file(tmp_path):
 
 def test_npz_never_unpickles(tmp_path):
     p = tmp_path / "evil.npz"
-    np.savez(p, format=np.array([{"x": 1}], dtype=object), poses=_poses())
+    np.savez(p, format=np.array([{"x": 1}], dtype=object), poses=_poses()[:, [4, 5, 6, 0, 1, 2, 3]])
     with pytest.raises(TsvecInputError):
         load_trajectory(p)

@@ -54,8 +54,6 @@ from ._sdf import train_sdf as train_sdf
 from ._trajectory_io import TrajectoryFile as TrajectoryFile
 from ._trajectory_io import load_trajectory as load_trajectory
 from ._trajectory_io import make_trajectory as make_trajectory
-from ._trajectory_io import mesh_to_object as mesh_to_object
-from ._trajectory_io import object_to_mesh as object_to_mesh
 from ._trajectory_io import save_trajectory as save_trajectory
 from ._trajectory_io import to_jsonable as to_jsonable
 from ._trajectory_io import trajectory_bytes as trajectory_bytes

@@ -194,6 +194,22 @@ class Scene:
         """Object-frame points (..., 3) -> mesh frame (and units)."""
         return np.asarray(p_object, dtype=np.float64) * self.scale + self.offset
 
+    def poses_to_mesh(self, Ts_object_waypoint: np.ndarray) -> np.ndarray:
+        """Object-frame poses (..., 7) wxyz_xyz -> ``Ts_mesh_waypoint`` (..., 7) wxyz_xyz.
+
+        The two frames differ by a scale and an offset only, so the orientation is unchanged
+        and the translation maps like a point (:meth:`to_mesh`).
+        """
+        T = np.array(Ts_object_waypoint, dtype=np.float64)
+        T[..., 4:] = self.to_mesh(T[..., 4:])
+        return T
+
+    def poses_to_object(self, Ts_mesh_waypoint: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`poses_to_mesh`: mesh-frame wxyz_xyz (..., 7) -> object frame."""
+        T = np.array(Ts_mesh_waypoint, dtype=np.float64)
+        T[..., 4:] = self.to_object(T[..., 4:])
+        return T
+
 
 # ----------------------------------------------------------------------------------------------
 # helpers

@@ -1,8 +1,11 @@
 """Trajectory files: versioned JSON (``tsvec-trajectory`` v1), CSV and NPZ, and a validating loader.
 
-Poses are stored in the object's own mesh frame and units (``frame: "object"``: the coordinates
-of the mesh file, not the planner's normalised frame) as rows ``[x, y, z, qw, qx, qy, qz]``; the
-quaternion is the tool orientation, whose z-axis points along the outward surface normal. See
+In memory a trajectory is ``Ts_mesh_waypoint`` (T, 7) ``wxyz_xyz`` like every pose of the
+project: the tool pose of each waypoint in the **mesh frame** (the coordinates and units of the
+mesh file, not the planner's normalised object frame; :meth:`~tsvec_core.Scene.poses_to_mesh`
+maps between the two), its z-axis along the outward surface normal. Only the writers and the
+reader here choose the file's column order, rows ``[x, y, z, qw, qx, qy, qz]``; the files keep
+``frame: "object"`` as their (historical) name of the mesh frame. See
 docs/trajectory-format.md for the schema.
 """
 
@@ -31,11 +34,13 @@ CSV_HEADER = "index,x,y,z,qw,qx,qy,qz"
 class TrajectoryFile:
     """Contents of a trajectory file.
 
-    poses: (T, 7) rows ``[x, y, z, qw, qx, qy, qz]`` in the mesh frame and ``units``.
-    particles: optional (N, T, 7) in the same layout.
+    Attributes:
+        Ts_mesh_waypoint: (T, 7) ``wxyz_xyz`` tool poses in the mesh frame and ``units``.
+        particles: optional (N, T, 7) ``wxyz_xyz``, mesh frame, every particle's trajectory.
+        frame: the file's ``frame`` field (``"object"``: the files' name of the mesh frame).
     """
 
-    poses: np.ndarray
+    Ts_mesh_waypoint: np.ndarray
     units: str = "unitless"
     frame: str = "object"
     method: str = ""
@@ -52,7 +57,7 @@ class TrajectoryFile:
             "version": self.version,
             "units": self.units,
             "frame": self.frame,
-            "poses": np.asarray(self.poses, np.float64).round(9).tolist(),
+            "poses": _file_rows(self.Ts_mesh_waypoint).round(9).tolist(),
             "method": self.method,
             "config": to_jsonable(self.config),
             "metrics": to_jsonable(self.metrics),
@@ -60,12 +65,8 @@ class TrajectoryFile:
             "created": self.created or utc_now(),
         }
         if self.particles is not None:
-            doc["particles"] = np.asarray(self.particles, np.float64).round(9).tolist()
+            doc["particles"] = _file_rows(self.particles).round(9).tolist()
         return doc
-
-    def poses_wxyz_xyz(self) -> np.ndarray:
-        """The poses as jaxlie ``wxyz_xyz`` rows (T, 7), mesh frame."""
-        return _to_wxyz_xyz(self.poses)
 
 
 def utc_now() -> str:
@@ -90,36 +91,25 @@ def to_jsonable(x: Any) -> Any:
     return str(x)
 
 
-def _to_xyz_wxyz(wxyz_xyz: np.ndarray) -> np.ndarray:
-    a = np.asarray(wxyz_xyz, np.float64)
+def _file_rows(Ts: np.ndarray) -> np.ndarray:
+    """``wxyz_xyz`` (…, 7) -> the files' column order ``[x, y, z, qw, qx, qy, qz]``."""
+    a = np.asarray(Ts, np.float64)
     return np.concatenate([a[..., 4:], a[..., :4]], axis=-1)
 
 
-def _to_wxyz_xyz(xyz_wxyz: np.ndarray) -> np.ndarray:
-    a = np.asarray(xyz_wxyz, np.float64)
+def _poses_from_rows(rows: np.ndarray) -> np.ndarray:
+    """The files' rows ``[x, y, z, qw, qx, qy, qz]`` (…, 7) -> ``wxyz_xyz``."""
+    a = np.asarray(rows, np.float64)
     return np.concatenate([a[..., 3:], a[..., :3]], axis=-1)
 
 
-def object_to_mesh(poses_object: np.ndarray, offset: np.ndarray, scale: float) -> np.ndarray:
-    """wxyz_xyz poses (…, 7) in the normalised object frame -> xyz_wxyz rows in mesh units."""
-    out = _to_xyz_wxyz(poses_object)
-    out[..., :3] = np.asarray(offset, np.float64) + float(scale) * out[..., :3]
-    return out
-
-
-def mesh_to_object(rows_mesh: np.ndarray, offset: np.ndarray, scale: float) -> np.ndarray:
-    """Inverse of :func:`object_to_mesh`: xyz_wxyz mesh rows -> wxyz_xyz object-frame poses."""
-    a = np.array(rows_mesh, np.float64)
-    a[..., :3] = (a[..., :3] - np.asarray(offset, np.float64)) / float(scale)
-    return _to_wxyz_xyz(a)
-
-
 def make_trajectory(result: Any, scene: Any, *, include_particles: bool = False) -> TrajectoryFile:
-    """Trajectory file contents for a :class:`~tsvec_core.PlanResult` on a scene."""
+    """Trajectory file contents for a :class:`~tsvec_core.PlanResult` on a
+    :class:`~tsvec_core.Scene` (object-frame poses mapped to the mesh frame)."""
     offset, scale = np.asarray(scene.offset, np.float64), float(scene.scale)
-    particles = object_to_mesh(result.particles, offset, scale) if include_particles else None
+    particles = scene.poses_to_mesh(result.particles) if include_particles else None
     return TrajectoryFile(
-        poses=object_to_mesh(result.best_poses, offset, scale),
+        Ts_mesh_waypoint=scene.poses_to_mesh(result.best_poses),
         units=str(scene.units),
         method=result.method,
         config=result.config.to_dict()
@@ -147,7 +137,7 @@ def trajectory_bytes(traj: TrajectoryFile, fmt: str = "json") -> bytes:
             f"method={traj.method}; scene={traj.scene.get('name', '')}",
             CSV_HEADER,
         ]
-        for i, row in enumerate(np.asarray(traj.poses, np.float64)):
+        for i, row in enumerate(_file_rows(traj.Ts_mesh_waypoint)):
             lines.append(f"{i}," + ",".join(f"{v:.9g}" for v in row))
         return ("\n".join(lines) + "\n").encode()
     if fmt == "npz":
@@ -155,7 +145,7 @@ def trajectory_bytes(traj: TrajectoryFile, fmt: str = "json") -> bytes:
         arrays: dict[str, Any] = {
             "format": np.array(FORMAT),
             "version": np.array(traj.version),
-            "poses": np.asarray(traj.poses, np.float64),
+            "poses": _file_rows(traj.Ts_mesh_waypoint),
             "units": np.array(traj.units),
             "frame": np.array(traj.frame),
             "method": np.array(traj.method),
@@ -171,7 +161,7 @@ def trajectory_bytes(traj: TrajectoryFile, fmt: str = "json") -> bytes:
             ),
         }
         if traj.particles is not None:
-            arrays["particles"] = np.asarray(traj.particles, np.float64)
+            arrays["particles"] = _file_rows(traj.particles)
         np.savez_compressed(buf, **arrays)
         return buf.getvalue()
     raise TsvecInputError(f"unknown trajectory format {fmt!r}: use json, csv or npz")
@@ -195,6 +185,7 @@ def save_trajectory(path: str | Path, traj: TrajectoryFile, fmt: str | None = No
 
 
 def _validate_poses(name: str, poses: Any, where: str, ndim: int = 2) -> np.ndarray:
+    """A file's pose rows ``[x, y, z, qw, qx, qy, qz]`` checked -> ``wxyz_xyz`` (unit quats)."""
     try:
         arr = np.asarray(poses, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -214,7 +205,7 @@ def _validate_poses(name: str, poses: Any, where: str, ndim: int = 2) -> np.ndar
             f"{where}: '{name}' row {i} has a quaternion of norm {qn.reshape(-1)[i]:.6g}, not 1"
         )
     arr[..., 3:] /= qn[..., None]
-    return arr
+    return _poses_from_rows(arr)
 
 
 def _from_document(doc: Any, where: str) -> TrajectoryFile:
@@ -241,7 +232,7 @@ def _from_document(doc: Any, where: str) -> TrajectoryFile:
         if not isinstance(doc.get(key, {}), dict):
             raise TsvecInputError(f"{where}: '{key}' must be an object")
     return TrajectoryFile(
-        poses=poses,
+        Ts_mesh_waypoint=poses,
         units=units,
         frame=str(doc.get("frame", "object")),
         method=str(doc.get("method", "")),

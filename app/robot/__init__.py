@@ -6,9 +6,10 @@ Typical use::
     from app.robot import load_panda, default_placement, replay_ik, export_joint_json
     model = load_panda(0.10, object_mesh=mesh, object_scale=1.0)
     placement = default_placement(mesh.bounds, 1.0)
-    result = replay_ik(model, placement, poses)       # poses: (T, 7) [x,y,z,qw,qx,qy,qz]
+    Ts_mesh_waypoint = read_trajectory("plan.json").Ts_mesh_waypoint  # (T, 7) wxyz_xyz, mesh
+    result = replay_ik(model, placement, Ts_mesh_waypoint)
     export_joint_json("joints.json", result, placement=placement)
-    sug = suggest_placement(model, poses, placement)   # better placement, never a worse one
+    sug = suggest_placement(model, Ts_mesh_waypoint, placement)  # never a worse placement
     render_replay(result, model, placement, "replay.mp4")   # MP4 (MuJoCo offscreen)
 """
 

@@ -27,9 +27,9 @@ import mink
 import mujoco
 import numpy as np
 
-from tsvec_core import TsvecInputError
+from tsvec_core import TsvecInputError, so3_matrix_from_wxyz
 
-from ._model import OBJECT_GEOM, TABLE_GEOM, PandaModel, _quat_to_mat, collision_points
+from ._model import OBJECT_GEOM, TABLE_GEOM, PandaModel, collision_points
 
 
 @dataclass(frozen=True)
@@ -167,7 +167,7 @@ def _tool_errors(
 def time_stamps(targets: np.ndarray, config: IkConfig) -> np.ndarray:
     """(T,) time stamps for (T, 7) wxyz_xyz targets at the configured tool speeds."""
     p = targets[:, 4:]
-    R = _quat_to_mat(targets[:, :4])
+    R = so3_matrix_from_wxyz(targets[:, :4])
     dp = np.linalg.norm(np.diff(p, axis=0), axis=1)
     cosang = np.clip((np.einsum("kij,kij->k", R[1:], R[:-1]) - 1.0) / 2.0, -1.0, 1.0)
     dth = np.arccos(cosang)
@@ -213,29 +213,30 @@ def _first_seeds(
 
 def solve_ik(
     model: PandaModel,
-    poses_base: np.ndarray,
+    Ts_base_tool: np.ndarray,
     config: IkConfig | None = None,
     *,
     q_start: np.ndarray | None = None,
-    object_pose: np.ndarray | None = None,
+    T_base_mesh: np.ndarray | None = None,
     stop_after_failures: int | None = None,
     stop_after_unreachable: int | None = None,
     deadline: float | None = None,
     **overrides,
 ) -> IkResult:
-    """Sequential IK for the pen tip along ``poses_base``.
+    """Sequential IK for the pen tip along ``Ts_base_tool``.
 
     Args:
         model: from :func:`app.robot.load_panda`.
-        poses_base: (T, 7) ``wxyz_xyz`` tool targets in the base frame (m), tool z into the
+        Ts_base_tool: (T, 7) ``wxyz_xyz`` tool targets in the base frame (m), tool z into the
             surface (see :func:`app.robot.poses_to_tool_targets`).
         config: :class:`IkConfig`; keyword ``overrides`` replace its fields
             (e.g. ``tool_speed=0.05, posture_cost=1e-2, damping=1e-6,
             max_iters_per_waypoint=30, tol_mm=0.05``).
         q_start: (7,) configuration to start the approach from (default: q_home, and q_home
             turned toward the first target; the better converged one is kept).
-        object_pose: (7,) wxyz_xyz T_base_object for the collision check (needs a model built
-            with an object; skipped when None or when the model has no object).
+        T_base_mesh: (7,) wxyz_xyz pose of the object mesh (``Placement.T_base_mesh``) for the
+            collision check (needs a model built with an object; skipped when None or when the
+            model has no object).
         stop_after_failures: stop tracking once more than this many waypoints are not ok
             (a placement search drops a candidate that cannot win); the waypoints left hold
             the last joints with infinite errors, and no collision check runs.
@@ -249,16 +250,16 @@ def solve_ik(
         :class:`IkResult`.
     """
     config = replace(config or IkConfig(), **overrides) if overrides else (config or IkConfig())
-    targets = np.asarray(poses_base, float)
+    targets = np.asarray(Ts_base_tool, float)
     if targets.ndim != 2 or targets.shape[1] != 7 or len(targets) < 1:
-        raise TsvecInputError(f"poses_base: expected shape (T, 7), got {targets.shape}")
+        raise TsvecInputError(f"Ts_base_tool: expected shape (T, 7), got {targets.shape}")
     if not np.all(np.isfinite(targets)):
-        raise TsvecInputError("poses_base: contains NaN or infinite values")
+        raise TsvecInputError("Ts_base_tool: contains NaN or infinite values")
     targets = targets.copy()
     targets[:, :4] /= np.linalg.norm(targets[:, :4], axis=1, keepdims=True)
     T = len(targets)
     t = time_stamps(targets, config)
-    R_t = _quat_to_mat(targets[:, :4])
+    R_t = so3_matrix_from_wxyz(targets[:, :4])
     p_t = targets[:, 4:]
 
     m = model.model
@@ -355,7 +356,7 @@ def solve_ik(
     if config.check_collisions and not stopped:
         limit = stop_after_failures if stop_after_unreachable is None else stop_after_unreachable
         collisions, complete = _collisions(
-            model, q, object_pose, config.collision_depth_m, stop_after=limit, bad=~ok,
+            model, q, T_base_mesh, config.collision_depth_m, stop_after=limit, bad=~ok,
             deadline=deadline,
         )  # fmt: skip
         stopped = not complete
@@ -393,7 +394,7 @@ def _geom_label(m: mujoco.MjModel, gid: int) -> str:
 def find_collisions(
     model: PandaModel,
     q: np.ndarray,
-    object_pose: np.ndarray | None,
+    T_base_mesh: np.ndarray | None,
     depth_m: float = 5e-4,
     *,
     stop_after: int | None = None,
@@ -410,13 +411,13 @@ def find_collisions(
     Returns:
         ``[(waypoint, robot_geom, "object" | "table", depth_m), ...]``, one per pair and waypoint.
     """
-    return _collisions(model, q, object_pose, depth_m, stop_after=stop_after, bad=bad)[0]
+    return _collisions(model, q, T_base_mesh, depth_m, stop_after=stop_after, bad=bad)[0]
 
 
 def _collisions(
     model: PandaModel,
     q: np.ndarray,
-    object_pose: np.ndarray | None,
+    T_base_mesh: np.ndarray | None,
     depth_m: float = 5e-4,
     *,
     stop_after: int | None = None,
@@ -434,11 +435,11 @@ def _collisions(
     """
     m, d = model.model, model.data
     others = {}
-    if object_pose is not None and model.has_object:
-        model.set_object_pose(np.asarray(object_pose, float))
+    if T_base_mesh is not None and model.has_object:
+        model.set_object_pose(np.asarray(T_base_mesh, float))
         others[m.geom(OBJECT_GEOM).id] = "object"
-        R_bo = _quat_to_mat(np.asarray(object_pose[:4], float))
-        t_bo = np.asarray(object_pose[4:], float)
+        R_bo = so3_matrix_from_wxyz(np.asarray(T_base_mesh[:4], float))
+        t_bo = np.asarray(T_base_mesh[4:], float)
     if model.table_z is not None:
         others[m.geom(TABLE_GEOM).id] = "table"
     if not others:

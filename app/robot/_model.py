@@ -6,7 +6,7 @@ is the site ``pen_tip`` at the pen tip, with the flange's orientation, so its z-
 the pen from the flange to the tip.
 
 The object (the planner's mesh, scaled to metres) is an optional static mocap body ``object``
-whose pose is the placement's ``T_base_object``. Its collision geom is the **convex hull** of the
+whose pose is the placement's ``T_base_mesh``. Its collision geom is the **convex hull** of the
 mesh (MuJoCo collides meshes as hulls); :mod:`app.robot._ik` confirms hull contacts against the
 exact mesh when the object is not convex.
 """
@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 import trimesh
 
-from tsvec_core import TsvecInputError
+from tsvec_core import TsvecInputError, so3_matrix_from_wxyz
 
 ASSET_DIR = Path(__file__).resolve().parents[1] / "assets" / "franka_emika_panda"
 PANDA_XML = ASSET_DIR / "panda_nohand.xml"
@@ -83,7 +83,7 @@ class PandaModel:
         return self.model.site(self.tool_site).id
 
     def set_object_pose(self, wxyz_xyz: np.ndarray) -> None:
-        """Put the object at ``T_base_object`` (wxyz_xyz, (7,)) in ``data`` (mocap pose)."""
+        """Put the object at ``T_base_mesh`` (wxyz_xyz, (7,)) in ``data`` (mocap pose)."""
         if not self.has_object:
             return
         mid = self.model.body_mocapid[self.model.body(OBJECT_BODY).id]
@@ -376,7 +376,7 @@ def _geom_trimesh(model: mujoco.MjModel, gid: int) -> trimesh.Trimesh | None:
     else:
         return None
     T = np.eye(4)
-    T[:3, :3] = _quat_to_mat(model.geom_quat[gid])
+    T[:3, :3] = so3_matrix_from_wxyz(model.geom_quat[gid])
     T[:3, 3] = model.geom_pos[gid]
     mesh.apply_transform(T)
     return mesh
@@ -459,33 +459,3 @@ def collision_points(model: PandaModel, per_geom: int = 400) -> list[tuple[int, 
         out.append((gid, np.vstack([mesh.vertices, samples])))
     model._cache["collision_points"] = out
     return out
-
-
-# ------------------------------------------------------------------------------------------
-# Small rotation helpers (numpy, wxyz like jaxlie)
-
-
-def _quat_to_mat(wxyz: np.ndarray) -> np.ndarray:
-    """(…, 4) unit quaternions (wxyz) → (…, 3, 3) rotation matrices."""
-    q = np.asarray(wxyz, float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
-
-
-def _mat_to_quat(R: np.ndarray) -> np.ndarray:
-    """(…, 3, 3) rotation matrices → (…, 4) quaternions (wxyz, w ≥ 0)."""
-    R = np.asarray(R, float)
-    flat = R.reshape(-1, 3, 3)
-    out = np.empty((len(flat), 4))
-    for i, Ri in enumerate(flat):
-        mujoco.mju_mat2Quat(out[i], Ri.ravel())
-    out *= np.where(out[:, :1] < 0, -1.0, 1.0)
-    return out.reshape(R.shape[:-2] + (4,))

@@ -1,16 +1,20 @@
 """Object placement in the robot base frame, units to metres, and the pose → tool-target map.
 
-A :class:`Placement` maps a point of the planner's mesh frame (mesh units) to the base frame::
+A :class:`Placement` maps a point of the **mesh frame** (the mesh file's coordinates and units,
+where trajectory files store the path) to the robot base frame::
 
-    p_base = R_bo · (scale · p_mesh) + t_bo,          T_base_object = (R_bo, t_bo) as wxyz_xyz
+    p_base = R_bm · (scale · p_mesh) + t_bm,          T_base_mesh = (R_bm, t_bm) as wxyz_xyz
 
 i.e. the mesh is first scaled to metres (``scale``: "m" → 1, "mm" → 1e-3, "unitless" → a
-physical size divided by the mesh's longest bounding-box side), then moved rigidly.
+physical size divided by the mesh's longest bounding-box side), then moved rigidly. Poses are
+``wxyz_xyz`` arrays named by their frames (``Ts_mesh_waypoint``: the planned tool pose of each
+waypoint in the mesh frame; ``Ts_base_tool``: the pen-tip targets). Placement files (and the
+joint file's ``placement``) keep their key ``"T_base_object"`` for ``T_base_mesh``.
 
 **Pen convention.** A planner pose has its z-axis along the *outward* surface normal and its
 position on the surface. The pen tip goes to that position with the pen axis (tool z, flange →
 tip) pointing *into* the surface, so the tool orientation is the pose rotated by π about its own
-x-axis: ``R_tool = R_bo · R_pose · Rx(π)`` (tool x = pose x, tool y = −pose y, tool z = −pose z).
+x-axis: ``R_tool = R_bm · R_pose · Rx(π)`` (tool x = pose x, tool y = −pose y, tool z = −pose z).
 The flange then sits ``pen_length`` outside the surface along the normal: the arm stays outside.
 """
 
@@ -22,9 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tsvec_core import TsvecInputError
-
-from ._model import _mat_to_quat, _quat_to_mat
+from tsvec_core import TsvecInputError, so3_matrix_from_wxyz, so3_wxyz_from_matrix
 
 UNIT_SCALE = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 # Rotation taking the mesh's "up" axis to base +z (π/2 about base x for +y: y → z, z → −y).
@@ -67,38 +69,37 @@ class Placement:
     """The object in the robot base frame.
 
     Attributes:
-        T_base_object: (7,) SE(3) ``wxyz_xyz`` of the metric object frame in the base frame.
+        T_base_mesh: (7,) SE(3) ``wxyz_xyz`` of the mesh frame (scaled to metres) in the base
+            frame.
         scale: mesh units → metres.
     """
 
-    T_base_object: np.ndarray
+    T_base_mesh: np.ndarray
     scale: float = 1.0
 
     def __post_init__(self) -> None:
-        T = np.asarray(self.T_base_object, float).reshape(-1)
+        T = np.asarray(self.T_base_mesh, float).reshape(-1)
         if T.shape != (7,) or not np.all(np.isfinite(T)) or np.linalg.norm(T[:4]) < 1e-9:
-            raise TsvecInputError(
-                f"placement: T_base_object must be a finite wxyz_xyz (7,), got {T}"
-            )
+            raise TsvecInputError(f"placement: T_base_mesh must be a finite wxyz_xyz (7,), got {T}")
         if not (np.isfinite(self.scale) and self.scale > 0):
             raise TsvecInputError(f"placement: scale must be positive, got {self.scale}")
         T = T.copy()
         T[:4] /= np.linalg.norm(T[:4])
-        object.__setattr__(self, "T_base_object", T)
+        object.__setattr__(self, "T_base_mesh", T)
         object.__setattr__(self, "scale", float(self.scale))
 
     @property
     def rotation(self) -> np.ndarray:
-        """(3, 3) R_bo."""
-        return _quat_to_mat(self.T_base_object[:4])
+        """(3, 3) R_bm."""
+        return so3_matrix_from_wxyz(self.T_base_mesh[:4])
 
     @property
     def translation(self) -> np.ndarray:
-        """(3,) t_bo (m)."""
-        return self.T_base_object[4:].copy()
+        """(3,) t_bm (m)."""
+        return self.T_base_mesh[4:].copy()
 
     def as_matrix(self) -> np.ndarray:
-        """(4, 4) homogeneous T_base_object (rigid part; the scale is separate)."""
+        """(4, 4) homogeneous T_base_mesh (rigid part; the scale is separate)."""
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = self.rotation, self.translation
         return T
@@ -108,7 +109,7 @@ class Placement:
         T = np.asarray(T, float)
         if T.shape != (4, 4):
             raise TsvecInputError(f"placement: expected a 4x4 matrix, got shape {T.shape}")
-        return Placement(np.concatenate([_mat_to_quat(T[:3, :3]), T[:3, 3]]), scale)
+        return Placement(np.concatenate([so3_wxyz_from_matrix(T[:3, :3]), T[:3, 3]]), scale)
 
     def to_base(self, points_mesh: np.ndarray) -> np.ndarray:
         """(N, 3) mesh-frame points (mesh units) → (N, 3) base-frame points (m)."""
@@ -130,7 +131,7 @@ class Placement:
         return Placement.from_matrix(T, self.scale)
 
     def to_dict(self) -> dict:
-        return {"T_base_object": [float(v) for v in self.T_base_object], "scale": self.scale}
+        return {"T_base_object": [float(v) for v in self.T_base_mesh], "scale": self.scale}
 
     @staticmethod
     def from_dict(d: dict, where: str = "placement") -> Placement:
@@ -198,7 +199,7 @@ def parse_placement(
         except (OSError, json.JSONDecodeError) as e:
             raise TsvecInputError(f"--placement: not valid JSON ({e})") from None
         pl = Placement.from_dict(d, "--placement")
-        return Placement(pl.T_base_object, scale)
+        return Placement(pl.T_base_mesh, scale)
     if p.suffix == ".json":
         raise TsvecInputError(f"--placement: file not found: {text}")
     parts = text.split(",")
@@ -212,16 +213,18 @@ def parse_placement(
     return placement_at(bounds, scale, (x, y), z, yaw, up_axis)
 
 
-def poses_to_tool_targets(placement: Placement, poses: np.ndarray) -> np.ndarray:
+def poses_to_tool_targets(placement: Placement, Ts_mesh_waypoint: np.ndarray) -> np.ndarray:
     """Planner poses → pen-tip targets in the base frame.
 
     Args:
-        poses: (T, 7) ``[x, y, z, qw, qx, qy, qz]`` in the mesh frame (mesh units), z outward.
+        Ts_mesh_waypoint: (T, 7) ``wxyz_xyz`` planned poses in the mesh frame (mesh units),
+            z outward.
 
     Returns:
-        (T, 7) ``wxyz_xyz`` tool targets in the base frame (m): position ``placement.to_base(p)``
-        and orientation ``R_bo · R_pose · Rx(π)`` (tool z into the surface).
+        ``Ts_base_tool`` (T, 7) ``wxyz_xyz`` in the base frame (m): position
+        ``placement.to_base(p)`` and orientation ``R_bm · R_pose · Rx(π)`` (tool z into the
+        surface).
     """
-    poses = np.asarray(poses, float)
-    R = placement.rotation @ _quat_to_mat(poses[:, 3:]) @ RX_PI
-    return np.concatenate([_mat_to_quat(R), placement.to_base(poses[:, :3])], axis=1)
+    T = np.asarray(Ts_mesh_waypoint, float)
+    R = placement.rotation @ so3_matrix_from_wxyz(T[:, :4]) @ RX_PI
+    return np.concatenate([so3_wxyz_from_matrix(R), placement.to_base(T[:, 4:])], axis=1)

@@ -7,10 +7,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tsvec_core import TsvecInputError
+from tsvec_core import TsvecInputError, so3_matrix_from_wxyz
 
 from ._ik import IkConfig, IkResult, solve_ik
-from ._model import PandaModel, _quat_to_mat
+from ._model import PandaModel
 from ._placement import Placement, poses_to_tool_targets
 from ._reachmap import object_distance, proxy_scores, reach_map
 
@@ -20,12 +20,13 @@ NEAR_LIMIT_RAD = 0.05
 def replay_ik(
     model: PandaModel,
     placement: Placement,
-    poses: np.ndarray,
+    Ts_mesh_waypoint: np.ndarray,
     config: IkConfig | None = None,
     **overrides,
 ) -> IkResult:
-    """IK for planner poses (T, 7) ``[x,y,z,qw,qx,qy,qz]`` (mesh frame, mesh units, z outward)
-    with the object at ``placement``; see :func:`app.robot.solve_ik` for ``config``/overrides.
+    """IK for the planned tool poses ``Ts_mesh_waypoint`` (T, 7) ``wxyz_xyz`` (mesh frame, mesh
+    units, z outward) with the object at ``placement``; see :func:`app.robot.solve_ik` for
+    ``config``/overrides.
 
     The model's object (if any) must have been built with ``placement.scale``.
     """
@@ -34,8 +35,8 @@ def replay_ik(
             f"placement: scale {placement.scale} differs from the model's object scale "
             f"{model.object_scale}; rebuild with model.with_object(mesh, placement.scale)"
         )
-    targets = poses_to_tool_targets(placement, np.asarray(poses, float))
-    return solve_ik(model, targets, config, object_pose=placement.T_base_object, **overrides)
+    Ts_base_tool = poses_to_tool_targets(placement, np.asarray(Ts_mesh_waypoint, float))
+    return solve_ik(model, Ts_base_tool, config, T_base_mesh=placement.T_base_mesh, **overrides)
 
 
 @dataclass
@@ -83,22 +84,22 @@ class ReachReport:
 def check_reachability(
     model: PandaModel,
     placement: Placement,
-    poses: np.ndarray,
+    Ts_mesh_waypoint: np.ndarray,
     config: IkConfig | None = None,
     *,
     stride: int = 1,
     **overrides,
 ) -> ReachReport:
-    """Run the IK for ``poses`` (every ``stride``-th one) at ``placement`` and report.
+    """Run the IK for ``Ts_mesh_waypoint`` (every ``stride``-th one) at ``placement`` and report.
 
     With ``stride > 1`` the velocity limit is dropped (the sub-sampled steps are not the real
     ones) and more iterations per waypoint are allowed.
     """
-    poses = np.asarray(poses, float)
-    idx = np.arange(0, len(poses), max(1, int(stride)))
+    Ts_mesh_waypoint = np.asarray(Ts_mesh_waypoint, float)
+    idx = np.arange(0, len(Ts_mesh_waypoint), max(1, int(stride)))
     if stride > 1:
         overrides = {"velocity_limit": False, "max_iters_per_waypoint": 100} | overrides
-    res = replay_ik(model, placement, poses[idx], config, **overrides)
+    res = replay_ik(model, placement, Ts_mesh_waypoint[idx], config, **overrides)
     return report_from_result(res, placement, idx)
 
 
@@ -210,7 +211,7 @@ BASE_CLEARANCE = 0.15  # m: the object keeps this far from the base axis (link0 
 
 def suggest_placement(
     model: PandaModel,
-    poses: np.ndarray,
+    Ts_mesh_waypoint: np.ndarray,
     start: Placement,
     config: IkConfig | None = None,
     *,
@@ -240,10 +241,10 @@ def suggest_placement(
     """
     t0 = time.perf_counter()
     cfg = config or IkConfig()
-    poses = np.asarray(poses, float)
-    T = len(poses)
+    Ts_mesh_waypoint = np.asarray(Ts_mesh_waypoint, float)
+    T = len(Ts_mesh_waypoint)
     if start_report is None or len(start_report.checked) != T:
-        start_report = check_reachability(model, start, poses, cfg)
+        start_report = check_reachability(model, start, Ts_mesh_waypoint, cfg)
     best_rep, best = start_report, (start, np.zeros(3), 0.0)
     tried = verified = 0
     checks: list[dict] = []
@@ -272,11 +273,12 @@ def suggest_placement(
     dist = object_distance(model)
     lap("map")
     L = model.pen_length
-    lo, hi = poses[:, :3].min(0), poses[:, :3].max(0)
+    lo, hi = Ts_mesh_waypoint[:, 4:].min(0), Ts_mesh_waypoint[:, 4:].max(0)
     c0 = start.to_base((0.5 * (lo + hi))[None])[0]
     alpha0 = float(np.arctan2(c0[1], c0[0]))
-    n_base = (start.rotation @ _quat_to_mat(poses[:, 3:])[:, :, 2].T).T  # outward normals
-    q_rel = start.to_base(poses[:, :3]) - c0  # waypoints relative to the path centre
+    z_mesh = so3_matrix_from_wxyz(Ts_mesh_waypoint[:, :4])[:, :, 2]
+    n_base = z_mesh @ start.rotation.T  # outward normals in the base frame
+    q_rel = start.to_base(Ts_mesh_waypoint[:, 4:]) - c0  # waypoints relative to the path centre
     f_rel = q_rel + L * n_base  # flange = tip + L·normal (the pen axis is −normal)
     if model.has_object:
         hull = model.object_mesh.convex_hull.vertices
@@ -307,11 +309,11 @@ def suggest_placement(
         a = -rotz(g, n_base[idx])
         if not collisions:
             return proxy_scores(rm, f, a).key(False)
-        # T_base_object of each candidate (what _candidate builds, vectorised): the start yawed
+        # T_base_mesh of each candidate (what _candidate builds, vectorised): the start yawed
         # by g about the vertical through c0, then c0 moved to c.
         h = 0.5 * g
         qz = np.stack([np.cos(h), np.zeros_like(h), np.zeros_like(h), np.sin(h)], -1)
-        Tbo = np.concatenate([_quat_mul(qz, start.T_base_object[:4]),
+        Tbo = np.concatenate([_quat_mul(qz, start.T_base_mesh[:4]),
                               rotz(g, (start.translation - c0)[None])[:, 0] + c], -1)  # fmt: skip
         return proxy_scores(rm, f, a, Tbo, dist).key(True)
 
@@ -376,7 +378,7 @@ def suggest_placement(
         # The IK stops at ``limit`` failing waypoints (the costly part); the collision check,
         # cheap in comparison, only where the candidate can no longer beat the best.
         rep = check_reachability(
-            model, pl, poses, cfg, stop_after_failures=limit,
+            model, pl, Ts_mesh_waypoint, cfg, stop_after_failures=limit,
             stop_after_unreachable=placement_measure(best_rep)[0], deadline=t0 + time_budget_s,
         )  # fmt: skip
         recent.append(time.perf_counter() - t1)

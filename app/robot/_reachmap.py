@@ -37,7 +37,9 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 
-from ._model import PandaModel, _quat_to_mat
+from tsvec_core import so3_matrix_from_wxyz
+
+from ._model import PandaModel
 
 log = logging.getLogger("tsvec.robot")
 
@@ -86,7 +88,7 @@ class _Chain:
         Rs, ps, js = [], [], []
         for name in _CHAIN:
             b = m.body(name).id
-            Rs.append(_quat_to_mat(m.body_quat[b]))
+            Rs.append(so3_matrix_from_wxyz(m.body_quat[b]))
             ps.append(m.body_pos[b].copy())
             has = bool(m.body_jntnum[b])
             if has:
@@ -364,12 +366,12 @@ def proxy_scores(
     rm: ReachMap,
     flange: np.ndarray,
     axis: np.ndarray,
-    T_base_object: np.ndarray | None = None,
+    T_base_mesh: np.ndarray | None = None,
     dist: ObjectDistance | None = None,
 ) -> ProxyScore:
     """Score candidates from flange positions/pen axes (C, W, 3) in the base frame.
 
-    With ``T_base_object`` (C, 7) wxyz_xyz and ``dist``, the kept configurations are also
+    With ``T_base_mesh`` (C, 7) wxyz_xyz and ``dist``, the kept configurations are also
     checked for joint 1's limits and against the object (see the module docstring).
     """
     cnt, kept, phi = rm.lookup(flange, axis)
@@ -378,7 +380,7 @@ def proxy_scores(
     n_reach = reach.sum(axis=-1)
     az = np.ptp(np.unwrap(phi, axis=-1), axis=-1)
     W = cnt.shape[-1]
-    if T_base_object is None:
+    if T_base_mesh is None:
         return ProxyScore(n_reach, n_reach, dex, az, W)
     C = cnt.shape[0]
     ids = kept.reshape(-1)
@@ -398,8 +400,8 @@ def proxy_scores(
             y = s[:, None] * pts[:, :, 0] + c[:, None] * pts[:, :, 1]
             pb = np.stack([x, y, pts[:, :, 2]], -1)  # (n, P, 3) base frame
             cand = np.repeat(np.arange(C), W * kept.shape[-1])[has]
-            T = np.asarray(T_base_object, float)
-            R = _quat_to_mat(T[:, :4])[cand]  # (n, 3, 3)
+            T = np.asarray(T_base_mesh, float)
+            R = so3_matrix_from_wxyz(T[:, :4])[cand]  # (n, 3, 3)
             po = np.matmul(pb - T[cand, None, 4:], R)  # rows: R^T (p - t)
             good &= np.all(dist(po) >= radii[None], axis=1)
         ok_cfg[has] = good

@@ -232,7 +232,7 @@ def render_replay(
     m, d = rm.model, rm.data
     m.vis.global_.offwidth, m.vis.global_.offheight = w, h
     if placement is not None:
-        rm.set_object_pose(placement.T_base_object)
+        rm.set_object_pose(placement.T_base_mesh)
     ctx, backend = _gl_context(w, h)
     writer = None
     try:

@@ -153,7 +153,7 @@ def run_ik(args: argparse.Namespace) -> int:
 
         # Time stamps do not depend on a rigid placement: check the frame count now.
         t_end = time_stamps(
-            poses_to_tool_targets(default_placement(bounds, scale), traj.poses),
+            poses_to_tool_targets(default_placement(bounds, scale), traj.Ts_mesh_waypoint),
             IkConfig(tool_speed=args.speed),
         )[-1]
         validate_video_args(args.video_size, args.video_fps, args.video_speed, t_end, MAX_FRAMES)
@@ -174,12 +174,12 @@ def run_ik(args: argparse.Namespace) -> int:
         table_z=None if args.no_table else 0.0,
     )
     cfg = IkConfig(tool_speed=args.speed)
-    report = check_reachability(model, placement, traj.poses, cfg)
+    report = check_reachability(model, placement, traj.Ts_mesh_waypoint, cfg)
     print(f"{args.trajectory}: units {traj.units} (x{scale:g} to m), pen {args.pen_length} m")
     search = mode == "auto" or args.suggest
     if not report.reachable and search:
         sug = suggest_placement(
-            model, traj.poses, placement, cfg, time_budget_s=args.search_time,
+            model, traj.Ts_mesh_waypoint, placement, cfg, time_budget_s=args.search_time,
             start_report=report,
         )  # fmt: skip
         print(f"placement search: {sug.summary()}")

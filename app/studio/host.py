@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
     import viser
@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     from .jobs import PreparedScene, RunRecord
 
 
+@runtime_checkable  # so that a test can check its stand-in: isinstance(fake, StudioHost)
 class StudioHost(Protocol):
     """The studio as seen by a tab.
 
