@@ -135,7 +135,7 @@ def main() -> int:
                 play.click()
                 time.sleep(4.0)
                 page.screenshot(path=str(shots / "robot.png"))
-                report = studio._robot_tab._errors_md.content
+                report = studio._robot_tab.ui.errors_md.content
                 print("robot report:", " ".join(report.split())[:600])
             ctx.close()
     finally:
