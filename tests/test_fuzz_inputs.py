@@ -207,21 +207,21 @@ def _assert_clean_message(msg: str, studio) -> None:
 def test_bad_uploads_through_the_upload_path(studio):
     corpus = bad_corpus()
     assert len(corpus) >= 200, len(corpus)
-    before_scene, before_roi = studio.prepared, np.asarray(studio.editor.roi).copy()
+    before_scene, before_roi = studio.session.prepared, np.asarray(studio.session.editor.roi).copy()
     before_sources = [s.key for s in studio._all_sources()]
     for name, data, what in corpus:
         with pytest.raises(TsvecInputError) as ei:
             studio.upload_mesh(name, data)
         _assert_clean_message(str(ei.value), studio)
-        assert studio.prepared is before_scene, (name, what)
+        assert studio.session.prepared is before_scene, (name, what)
     # The button callback (the guard) turns the same error into a notification, no exception.
     n0 = len(studio.notes)
-    studio._upload_btn._impl.value = __import__("viser").UploadedFile("bad.obj", b"\x00\x01")
+    studio.ui.upload_btn._impl.value = __import__("viser").UploadedFile("bad.obj", b"\x00\x01")
     studio._guard("Upload")(studio._on_upload)(None)
     assert studio.notes[n0:] and studio.notes[-1][2] and "bad.obj" in studio.notes[-1][1]
-    assert studio.worker.wait_idle(30) and studio.worker.alive
-    assert studio.prepared is before_scene
-    np.testing.assert_array_equal(studio.editor.roi, before_roi)
+    assert studio.wait_idle(30) and studio.worker.alive
+    assert studio.session.prepared is before_scene
+    np.testing.assert_array_equal(studio.session.editor.roi, before_roi)
     assert [s.key for s in studio._all_sources()] == before_sources, "bad uploads were listed"
     assert list(studio.upload_dir.iterdir()) == [], "bad uploads were kept on disk"
 
@@ -229,15 +229,17 @@ def test_bad_uploads_through_the_upload_path(studio):
 def test_bad_roi_imports(studio):
     from app.studio.painting import ROI_THRESHOLD
 
-    studio.editor.clear()
-    studio.editor.apply(np.arange(len(studio.editor.roi)) % 7 == 0)
-    roi = np.asarray(studio.editor.roi).copy()
+    studio.session.editor.clear()
+    studio.session.editor.apply(np.arange(len(studio.session.editor.roi)) % 7 == 0)
+    roi = np.asarray(studio.session.editor.roi).copy()
     for name, data in bad_roi_corpus():
         with pytest.raises(TsvecInputError) as ei:
-            studio.import_roi(name, data)
+            studio.brush.import_roi(name, data)
         _assert_clean_message(str(ei.value), studio)
-        np.testing.assert_array_equal(studio.editor.roi, roi)
-    assert int((np.asarray(studio.editor.roi) > ROI_THRESHOLD).sum()) == int((roi > 0.1).sum())
+        np.testing.assert_array_equal(studio.session.editor.roi, roi)
+    assert int((np.asarray(studio.session.editor.roi) > ROI_THRESHOLD).sum()) == int(
+        (roi > 0.1).sum()
+    )
     assert list(studio.upload_dir.iterdir()) == []
 
 
@@ -259,9 +261,9 @@ def test_core_loaders_raise_only_input_errors(tmp_path):
 def test_plan_parameters_are_refused(studio):
     from app.studio.jobs import PlanRequest  # noqa: F401 - the type under test
 
-    studio.editor.clear()
-    studio.editor.apply(np.arange(len(studio.editor.roi)) % 3 == 0)
-    base = studio.plan_request()
+    studio.session.editor.clear()
+    studio.session.editor.apply(np.arange(len(studio.session.editor.roi)) % 3 == 0)
+    base = studio.planner.plan_request()
     bad = []
     for v in (0, -1, -(10**9), 513, 10**6, 10**12):
         bad.append(("n_particles", dict(n_particles=v)))
@@ -278,27 +280,27 @@ def test_plan_parameters_are_refused(studio):
         bad.append(("report_every", dict(report_every=v)))
     for k in ("smooth", "align", "attach", "ergodic"):
         for v in (-1.0, float("nan"), float("inf"), 1e7):
-            bad.append((k, dict(weights={**base.weights, k: v})))
+            bad.append((k, dict(weights=dataclasses.replace(base.weights, **{k: v}))))
     bad.append(("n_particles × steps", dict(n_particles=512, steps=2000)))
     bad.append(("method", dict(method="magic")))
     bad.append(("ROI", dict(roi=np.zeros(7, np.float32))))
     bad.append(("empty", dict(roi=np.zeros_like(base.roi))))
-    n_runs = len(studio.runs)
+    n_runs = len(studio.session.runs)
     for what, change in bad:
-        req = dataclasses.replace(base, **change)
+        req = base.replace(**change)
         with pytest.raises(TsvecInputError) as ei:
-            studio.submit_plan(req)
+            studio.planner.submit_plan(req)
         msg = str(ei.value)
         _assert_clean_message(msg, studio)
         key = what.split(" ")[0]
         assert key in msg or what in ("ROI", "empty"), (what, msg)
     # Through the Plan button: widget values out of range -> a notification, no job.
     n0 = len(studio.notes)
-    studio._n_particles.value = 0
-    studio._plan_btn.value = True
-    studio._n_particles.value = 2
+    studio.ui.n_particles.value = 0
+    studio.ui.plan_btn.value = True
+    studio.ui.n_particles.value = 2
     assert any(e and "n_particles" in b for _, b, e in studio.notes[n0:]), studio.notes[n0:]
-    assert not studio.worker.busy("plan") and len(studio.runs) == n_runs
+    assert not studio.worker.busy("plan") and len(studio.session.runs) == n_runs
 
 
 def test_diverged_plan_keeps_the_previous_result(studio, monkeypatch):
@@ -308,13 +310,13 @@ def test_diverged_plan_keeps_the_previous_result(studio, monkeypatch):
 
     import tsvec_core._plan
 
-    studio.editor.clear()
-    studio.editor.apply(np.arange(len(studio.editor.roi)) % 3 == 0)
+    studio.session.editor.clear()
+    studio.session.editor.apply(np.arange(len(studio.session.editor.roi)) % 3 == 0)
     good_fake = FakePlan(chunks=2, dt=0.0)
     monkeypatch.setattr(tsvec_core, "plan", good_fake)
-    studio.submit_plan(dataclasses.replace(studio.plan_request(), n_particles=2, steps=8))
-    assert studio.worker.wait_idle(30)
-    good = studio.selected_run
+    studio.planner.submit_plan(studio.planner.plan_request().replace(n_particles=2, steps=8))
+    assert studio.wait_idle(30)
+    good = studio.selected_run()
     assert good is not None and good.status != "diverged"
 
     def diverging(problem, config, on_progress=None, **kw):
@@ -325,10 +327,13 @@ def test_diverged_plan_keeps_the_previous_result(studio, monkeypatch):
 
     monkeypatch.setattr(tsvec_core, "plan", diverging)
     n0 = len(studio.notes)
-    studio.submit_plan(dataclasses.replace(studio.plan_request(), n_particles=2, steps=8))
-    assert studio.worker.wait_idle(30)
-    assert studio.runs[-1].status == "diverged" and "(diverged)" in studio.runs[-1].label
-    assert studio.selected_run is good
+    studio.planner.submit_plan(studio.planner.plan_request().replace(n_particles=2, steps=8))
+    assert studio.wait_idle(30)
+    assert (
+        studio.session.runs[-1].status == "diverged"
+        and "(diverged)" in studio.session.runs[-1].label
+    )
+    assert studio.selected_run() is good
     assert ("Plan diverged", "V became NaN at iteration 3: kept the last finite state", True) in (
         studio.notes[n0:]
     )
@@ -481,15 +486,15 @@ def test_bad_gui_values_via_websocket(studio):
             t0 = time.monotonic()
             while time.monotonic() - t0 < 10 and newcomer.value("Seed") != 7:
                 time.sleep(0.05)
-            assert studio._seed.value == 7 and newcomer.value("Seed") == 7
+            assert studio.ui.seed.value == 7 and newcomer.value("Seed") == 7
         finally:
             newcomer.close()
-            studio._seed.value = before["Seed"]
+            studio.ui.seed.value = before["Seed"]
         assert studio.worker.alive
-        studio.editor.set(np.ones(len(studio.editor.roi), np.float32))
-        studio.plan_request()  # the stored values still make a valid request
+        studio.session.editor.set(np.ones(len(studio.session.editor.roi), np.float32))
+        studio.planner.plan_request()  # the stored values still make a valid request
         validate = __import__("app.studio.jobs", fromlist=["validate_request"]).validate_request
-        validate(studio.plan_request(), len(studio.prepared.scene.points))
+        validate(studio.planner.plan_request(), len(studio.session.prepared.scene.points))
     finally:
         attacker.close()
         bystander.close()
@@ -516,13 +521,13 @@ def test_bad_scene_clicks_via_websocket(studio):
     try:
         bystander.uuid("Plan")
         sender.uuid("Plan")
-        before = np.asarray(studio.editor.roi).copy()
+        before = np.asarray(studio.session.editor.roi).copy()
         n0 = len(sender.notifications)
         for o, d in rays:
             sender.click_scene(o, d)
             sender.click_scene(o, d, modifier="cmd/ctrl")
         time.sleep(1.5)
-        np.testing.assert_array_equal(studio.editor.roi, before)
+        np.testing.assert_array_equal(studio.session.editor.roi, before)
         assert not [n for n in sender.notifications[n0:] if "Error" in str(n)]
         # Malformed: strings for the ray, a missing field (viser cannot decode it).
         sender._send({"type": "ScenePointerMessage", "event_type": "click",
@@ -542,11 +547,11 @@ def test_bad_scene_clicks_via_websocket(studio):
 
 def test_validate_request_never_raises_type_errors(studio):
     """Values that bypass the GUI (a script calling submit_plan) still get a clean message."""
-    base = studio.plan_request()
+    base = studio.planner.plan_request()
     for field in ("n_particles", "iters", "steps", "kernel_length", "step", "init_noise"):
         for v in (10**300, -(10**300), "abc", None, True, [1]):
             with pytest.raises(TsvecInputError) as ei:
-                studio.submit_plan(dataclasses.replace(base, **{field: v}))
+                studio.planner.submit_plan(base.replace(**{field: v}))
             _assert_clean_message(str(ei.value), studio)
 
 
@@ -683,12 +688,12 @@ def test_big_clouds_are_sampled_down_small_ones_refused(studio):
     with pytest.raises(TsvecInputError) as ei:
         studio.upload_mesh("tiny.ply", tiny)
     assert "20 points is too small" in str(ei.value), ei.value
-    n_cap = int(studio._npts_num.value)
+    n_cap = int(studio.ui.npts_num.value)
     studio.upload_mesh("big.ply", _ply_cloud(n=3000))
-    assert studio.worker.wait_idle(240)
-    assert studio.prepared is not None and studio.prepared.source.name == "big"
-    assert len(studio.prepared.scene.points) == n_cap == 400
-    assert studio.prepared.roi_from_file and studio.editor.n_painted > 0
+    assert studio.wait_idle(240)
+    assert studio.session.prepared is not None and studio.session.prepared.source.name == "big"
+    assert len(studio.session.prepared.scene.points) == n_cap == 400
+    assert studio.session.prepared.roi_from_file and studio.session.editor.n_painted > 0
 
 
 def test_large_uploads_parse_in_a_child_process(studio, monkeypatch):
@@ -712,11 +717,14 @@ def test_large_uploads_parse_in_a_child_process(studio, monkeypatch):
     assert left == [], left
     monkeypatch.setattr(studio.options, "parse_timeout_s", 120.0)
     studio.upload_mesh("box.obj", _valid_files()[".obj"])
-    src = studio._uploads[-1]
+    src = studio.uploads.sources[-1]
     assert parsed_path(src.path).is_file()  # what the child parsed, used by the scene job
-    assert studio.worker.wait_idle(240)
-    assert studio.prepared.source.key == src.key and studio.prepared.scene.mesh is not None
-    assert studio.prepared.scene.name == "box"
+    assert studio.wait_idle(240)
+    assert (
+        studio.session.prepared.source.key == src.key
+        and studio.session.prepared.scene.mesh is not None
+    )
+    assert studio.session.prepared.scene.name == "box"
 
 
 def test_no_server_path_reaches_a_browser(studio, monkeypatch):
@@ -739,9 +747,9 @@ def test_no_server_path_reaches_a_browser(studio, monkeypatch):
 
         monkeypatch.setattr(studio.results, "save_run", refuse)
         monkeypatch.setattr(tsvec_core, "plan", FakePlan(chunks=2, dt=0.0))
-        studio.editor.set(np.ones(len(studio.editor.roi), np.float32))
-        studio.submit_plan(dataclasses.replace(studio.plan_request(), n_particles=2, steps=8))
-        assert studio.worker.wait_idle(60)
+        studio.session.editor.set(np.ones(len(studio.session.editor.roi), np.float32))
+        studio.planner.submit_plan(studio.planner.plan_request().replace(n_particles=2, steps=8))
+        assert studio.wait_idle(60)
         studio.notify("Scene", f"{studio.upload_dir / 'ab12-x.obj'}: cannot parse", error=True)
         t0 = time.monotonic()
         while time.monotonic() - t0 < 10 and len(c.notifications) < 2:

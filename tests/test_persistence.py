@@ -264,7 +264,7 @@ def test_upload_cap_holds_on_disk_across_restarts(tmp_path_factory):
 
     from _tiny_studio import make_tiny_studio
 
-    from app.studio.server import MAX_UPLOADS_LISTED
+    from app.studio.uploads import MAX_UPLOADS_LISTED
 
     s = make_tiny_studio(tmp_path_factory)
     data = s.data_dir

@@ -168,7 +168,7 @@ def test_healthz_fails_when_the_worker_is_wedged(studio):
     finally:
         release.set()
         studio.options.worker_stall_s = old
-    assert studio.worker.wait_idle(30)
+    assert studio.wait_idle(30)
     assert _request(studio.port, "/healthz")[0] == 200
 
 
@@ -229,7 +229,7 @@ def test_healthz_fails_when_the_websocket_state_cannot_be_sent(studio):
     from app.studio.viser_hooks import gui_update_message
 
     studio.server._websock_server.queue_message(
-        gui_update_message(studio._status_md._impl.uuid, {"content": 10**30})
+        gui_update_message(studio.ui.status._impl.uuid, {"content": 10**30})
     )
     time.sleep(0.5)
     assert _request(studio.port, "/", {"Cookie": f"{studio.access.cookie_name}={TOKEN}"})[0] == 200

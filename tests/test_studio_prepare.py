@@ -31,10 +31,10 @@ def test_child_prepared_scene_matches_in_process(studio, tmp_path):
         def check_cancelled(self):
             pass
 
-    src = studio.prepared.source
+    src = studio.session.prepared.source
     ref = load_scene(Ctx(), src, generation=0, scene_config=studio.scene_config,
                      cache_dir=tmp_path / "fresh")  # fmt: skip
-    sc = studio.prepared.scene
+    sc = studio.session.prepared.scene
     assert sc.basis_key == ref.scene.basis_key
     np.testing.assert_allclose(np.asarray(sc.evecs), np.asarray(ref.scene.evecs), atol=1e-6)
 
@@ -54,7 +54,7 @@ def test_a_newer_load_kills_the_running_preparation(studio, monkeypatch):
     events = []
     real = studio._on_event
     monkeypatch.setattr(studio.worker, "_on_event", lambda ev: (events.append(ev), real(ev)))
-    src = studio.prepared.source
+    src = studio.session.prepared.source
     # A preparation far too big to finish soon (200k points, 1500 modes) ...
     big = dataclasses.replace(studio.scene_config, n_points=200_000, n_eig=1500)
     monkeypatch.setattr(studio, "_current_scene_config", lambda: big)
@@ -67,8 +67,8 @@ def test_a_newer_load_kills_the_running_preparation(studio, monkeypatch):
     # ... is replaced by a small one: the child is killed, the job ends as cancelled.
     monkeypatch.setattr(studio, "_current_scene_config", lambda: studio.scene_config)
     studio.load_source(src)
-    assert studio.worker.wait_idle(240)
+    assert studio.wait_idle(240)
     assert procs[0].poll() is not None and procs[0].returncode != 0  # killed, not finished
     kinds = [ev.kind for ev in events if ev.job_id == first]
     assert "cancelled" in kinds and "done" not in kinds, kinds
-    assert len(studio.prepared.scene.points) == studio.scene_config.n_points
+    assert len(studio.session.prepared.scene.points) == studio.scene_config.n_points

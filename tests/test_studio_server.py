@@ -147,7 +147,7 @@ def _paint_top(studio, radius=0.15):
     studio.ui.radius_units.value = "object units"
     studio.ui.radius.value = radius
     o, d, _ = _top_ray(studio)
-    return studio.paint_ray(o, d)
+    return studio.brush.paint_ray(o, d)
 
 
 def test_scene_is_loaded_unpainted(studio):
@@ -175,11 +175,11 @@ def test_paint_hit_radius_erase_undo(studio):
     studio.ui.radius_units.value = "mm"
     studio.ui.radius.value = 10.0
     assert studio.brush.radius_object() == pytest.approx(0.05)
-    studio.paint_ray(o, d, erase=True)
+    studio.brush.paint_ray(o, d, erase=True)
     after = np.asarray(studio.session.editor.roi) > 0.1
     assert not after[dist <= 0.05].any() and after[(dist > 0.06) & painted].all()
     # A miss changes nothing.
-    assert studio.paint_ray(o + np.array([5.0, 0, 0]), d) == 0
+    assert studio.brush.paint_ray(o + np.array([5.0, 0, 0]), d) == 0
     studio.ui.edit_group.value = "Undo"  # a server-side click on the button group's "Undo"
     assert (np.asarray(studio.session.editor.roi) > 0.1).sum() == n
     studio.ui.radius_units.value = "object units"
@@ -202,14 +202,14 @@ def test_rect_select_uses_the_clients_camera(studio):
         screen_max=(0.5, 1.0),
     )
     studio.ui.paint_mode.value = "Paint"
-    studio._on_rect(event)
+    studio.brush.on_rect(event)
     sel = np.asarray(studio.session.editor.roi) > 0.1
     top = pts[:, 2] > pts[:, 2].max() - 1e-6
     assert sel.sum() > 20
     # Left half of the image = -x half; only the visible top face.
     assert np.all(top[sel]) and np.all(pts[sel, 0] <= c[0] + 1e-6)
     studio.ui.paint_mode.value = "Erase"
-    studio._on_rect(event)
+    studio.brush.on_rect(event)
     assert studio.session.editor.n_painted == 0
     studio.ui.paint_mode.value = "Paint"
 
@@ -217,7 +217,7 @@ def test_rect_select_uses_the_clients_camera(studio):
 def test_empty_roi_and_bad_params_are_refused(studio):
     studio.session.editor.clear()
     with pytest.raises(TsvecInputError, match="region of interest is empty: paint"):
-        studio.submit_plan(studio.plan_request())
+        studio.planner.submit_plan(studio.planner.plan_request())
     # Through the button callback: a notification, no exception, no job.
     before = len(studio.notes)
     studio.ui.plan_btn.value = True  # server-side click runs the callback synchronously
@@ -227,12 +227,14 @@ def test_empty_roi_and_bad_params_are_refused(studio):
     import dataclasses
 
     for field, bad in (("n_particles", 0), ("iters", -5), ("kernel_length", float("nan"))):
-        req = dataclasses.replace(studio.plan_request(), **{field: bad})
+        req = studio.planner.plan_request().replace(**{field: bad})
         with pytest.raises(TsvecInputError, match=field):
-            studio.submit_plan(req)
-    req = dataclasses.replace(studio.plan_request(), weights={"smooth": -1.0})
+            studio.planner.submit_plan(req)
+    req = studio.planner.plan_request().replace(
+        weights=dataclasses.replace(studio.planner.plan_request().weights, smooth=-1.0)
+    )
     with pytest.raises(TsvecInputError, match="smooth"):
-        studio.submit_plan(req)
+        studio.planner.submit_plan(req)
 
 
 def test_plan_streams_cancel_latest_wins_and_download(studio, fake_plan, tmp_path):
@@ -243,16 +245,16 @@ def test_plan_streams_cancel_latest_wins_and_download(studio, fake_plan, tmp_pat
     _paint_top(studio)
     n_runs = len(studio.session.runs)
     slow = fake_plan(chunks=400, dt=0.02)
-    req = dataclasses.replace(studio.plan_request(), iters=400, steps=12, n_particles=3)
-    studio.submit_plan(req)
+    req = studio.planner.plan_request().replace(iters=400, steps=12, n_particles=3)
+    studio.planner.submit_plan(req)
     draws0 = studio.draw_count
     _wait(lambda: studio.draw_count >= draws0 + 2, 20, "two live redraws")
     assert "Iteration" in studio.ui.live_md.content and "best V" in studio.ui.live_md.content
     assert not studio.ui.cancel_btn.disabled
     # Latest wins: a second Plan stops the first at its next chunk.
     fast = fake_plan(chunks=3, dt=0.01)
-    studio.submit_plan(dataclasses.replace(req, iters=30))
-    assert studio.worker.wait_idle(30)
+    studio.planner.submit_plan(req.replace(iters=30))
+    assert studio.wait_idle(30)
     assert fast.started.is_set() and slow.started.is_set()
     first, second = studio.session.runs[n_runs], studio.session.runs[n_runs + 1]
     assert first.cancelled and first.iterations < 400
@@ -269,7 +271,7 @@ def test_plan_streams_cancel_latest_wins_and_download(studio, fake_plan, tmp_pat
     # Downloads in all three formats load back with the core's loader (mesh frame, metres).
     sc = studio.session.prepared.scene
     for fmt in ("json", "csv", "npz"):
-        name, data = studio.trajectory_file(second, fmt)
+        name, data = studio.planner.trajectory_file(second, fmt)
         assert name.endswith(f".{fmt}") and "box" in name
         (tmp_path / name).write_bytes(data)
         traj = load_trajectory(tmp_path / name)
@@ -278,26 +280,26 @@ def test_plan_streams_cancel_latest_wins_and_download(studio, fake_plan, tmp_pat
         assert traj.units == "m"
     # Cancel button.
     third = fake_plan(chunks=1000, dt=0.02)
-    studio.submit_plan(req)
+    studio.planner.submit_plan(req)
     assert third.started.wait(10)
     draws = studio.draw_count
     _wait(lambda: studio.draw_count > draws, 10, "the third plan's first redraw")
     studio.ui.cancel_btn.value = True
-    assert studio.worker.wait_idle(30)
+    assert studio.wait_idle(30)
     assert studio.session.runs[-1].cancelled
 
 
 def test_plan_errors_keep_previous_result(studio, fake_plan):
     _paint_top(studio)
     fake_plan(chunks=2, dt=0.0)
-    studio.submit_plan(studio.plan_request())
-    assert studio.worker.wait_idle(30)
+    studio.planner.submit_plan(studio.planner.plan_request())
+    assert studio.wait_idle(30)
     good = studio.selected_run()
     n_runs = len(studio.session.runs)
     before = len(studio.notes)
     fake_plan(fail=RuntimeError("cyipopt is not installed"))
-    studio.submit_plan(studio.plan_request())
-    assert studio.worker.wait_idle(30)
+    studio.planner.submit_plan(studio.planner.plan_request())
+    assert studio.wait_idle(30)
     errs = [b for t, b, e in studio.notes[before:] if e]
     assert errs == ["RuntimeError: cyipopt is not installed"]
     assert len(studio.session.runs) == n_runs and studio.selected_run() is good
@@ -313,7 +315,7 @@ def test_bad_uploads_leave_the_scene(studio):
     # Parse errors are refused at once (the file is parsed before anything is queued).
     with pytest.raises(TsvecInputError, match="upload 'garbage.obj'"):
         studio.upload_mesh("../../garbage.obj", b"\x00\xff not a mesh \x00" * 10)
-    assert studio.worker.wait_idle(60)
+    assert studio.wait_idle(60)
     assert studio.session.prepared is scene_before
     assert not any(".." in p.name for p in studio.upload_dir.iterdir())
 
@@ -321,21 +323,22 @@ def test_bad_uploads_leave_the_scene(studio):
 def test_roi_export_import_round_trip(studio):
     _paint_top(studio, radius=0.2)
     roi = np.asarray(studio.session.editor.roi).copy()
-    name, data = studio.roi_file()
+    name, data = studio.brush.roi_file()
     assert name == "box_roi.ply" and data.startswith(b"ply")
     studio.session.editor.clear()
-    n = studio.import_roi(name, data)
+    n = studio.brush.import_roi(name, data)
     np.testing.assert_allclose(studio.session.editor.roi, roi, atol=1 / 255)
     assert n == int((roi > 0.1).sum())
     assert studio.session.editor.undo() and studio.session.editor.n_painted == 0
     with pytest.raises(TsvecInputError, match="expected a colored .ply"):
-        studio.import_roi("roi.obj", b"v 0 0 0")
+        studio.brush.import_roi("roi.obj", b"v 0 0 0")
 
 
 def test_units_edit_rescales_exports_only(studio):
     studio.ui.units_dd.value = "mm"
     studio.ui.size_num.value = 200.0
     studio._apply_units()
+    assert studio.sync()  # the panels are written by the drawing thread
     sc = studio.session.prepared.scene
     assert sc.units == "mm" and sc.scale == pytest.approx(200.0)
     assert "200.00 mm × 100.00 mm × 50.00 mm" in studio.ui.scene_md.content
@@ -350,5 +353,5 @@ def test_latest_scene_load_wins(studio):
     b = studio.source_by_label("box")
     studio.load_source(a)
     studio.load_source(b)
-    assert studio.worker.wait_idle(180)
+    assert studio.wait_idle(180)
     assert studio.session.prepared.source.name == "box" and studio.session.prepared.sdf is not None

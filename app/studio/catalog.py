@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import re
 import uuid
@@ -22,6 +23,7 @@ from typing import Literal
 
 from tsvec_core import TsvecInputError
 
+log = logging.getLogger("tsvec.studio")
 REPO_ROOT = Path(__file__).resolve().parents[2]
 # ``$TSVEC_STATIC_MESHES`` points the studio at another folder of meshes with an index.json.
 from static_meshes import MESH_DIR as STATIC_MESH_DIR  # noqa: E402  (honours $TSVEC_STATIC_MESHES)
@@ -208,3 +210,26 @@ def store_upload(upload_dir: Path, name: str, content: bytes, cap_mb: float) -> 
     tmp.write_bytes(content)
     os.replace(tmp, path)
     return path
+
+
+def initial_source(sources: list[SceneSource], want: str | None) -> SceneSource | None:
+    """The scene to open on: ``want`` (a key, ``bench:NAME``, or a bare name, which means the
+    benchmark scene when both exist), else the built-in pot, else the first; ``""``: none."""
+    if want == "":
+        return None
+    if want:
+        # The CLI's scene names (app.scenes): builtin:NAME, bench:NAME (= benchmark:NAME).
+        head, sep, rest = want.partition(":")
+        key = f"{'benchmark' if head == 'bench' else head}:{rest}" if sep else want
+        match = [s for s in sources if s.key == key] or [s for s in sources if s.name == want]
+        if match:
+            pick = next((s for s in match if s.kind == "benchmark"), match[0])
+            others = ", ".join(s.key for s in match if s is not pick)
+            log.info("scene %r: %s%s", want, pick.key, f" (also {others})" if others else "")
+            return pick
+        log.warning("scene %r is not in the scene list (%s); opening the default", want,
+                    ", ".join(s.key for s in sources))  # fmt: skip
+    for s in sources:
+        if s.kind == "builtin" and "pot" in s.name:
+            return s
+    return sources[0] if sources else None

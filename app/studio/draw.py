@@ -1,11 +1,17 @@
 """Pure helpers that turn planner arrays into what viser draws (colors, segments, tables).
 
-All inputs are in the object frame; nothing here talks to viser, so it is unit-testable.
+All inputs are in the object frame; nothing here talks to viser, so it is unit-testable. The
+markdown panels (scene, live plan, run metrics, status line) are built here too, from the
+session's values.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+
+from tsvec_core import so3_matrix_from_wxyz
 
 ROI_RGB = np.array([40, 200, 90], dtype=np.float64)
 DIM_RGB = np.array([150, 153, 165], dtype=np.float64)
@@ -117,19 +123,12 @@ def polyline_segments(paths: np.ndarray) -> np.ndarray:
     return seg.reshape(-1, 2, 3)
 
 
-def quat_z_axes(wxyz: np.ndarray) -> np.ndarray:
-    """Third column of the rotation matrix (the tool z-axis) of quaternions (..., 4) wxyz."""
-    q = np.asarray(wxyz, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=-1)
-
-
 def z_axis_segments(poses: np.ndarray, length: float) -> np.ndarray:
     """(T, 7) wxyz_xyz poses -> (T, 2, 3) segments from each waypoint along its z-axis."""
     poses = np.asarray(poses, dtype=np.float64)
     start = poses[:, 4:]
-    return np.stack([start, start + length * quat_z_axes(poses[:, :4])], axis=1).astype(np.float32)
+    z_axes = so3_matrix_from_wxyz(poses[:, :4])[..., :, 2]  # the tool z-axis in the world
+    return np.stack([start, start + length * z_axes], axis=1).astype(np.float32)
 
 
 # ---- tables --------------------------------------------------------------------------------
@@ -211,3 +210,118 @@ def compare_table(runs: list, units_of) -> str:
     rows.append("| iterations | " + " | ".join(str(r.iterations) for r in runs) + " |")
     rows.append("| time | " + " | ".join(f"{r.seconds:.1f} s" for r in runs) + " |")
     return "\n".join(rows)
+
+
+# ---- panels --------------------------------------------------------------------------------
+
+
+def scene_markdown(p: Any) -> str:
+    """The Scene tab's summary of a PreparedScene (None: empty)."""
+    if p is None:
+        return ""
+    sc = p.scene
+    pts = np.asarray(sc.points)
+    ext = (pts.max(0) - pts.min(0)) * float(sc.scale)
+    units = str(sc.units)
+    size = " × ".join(_length(float(e), units) for e in ext)
+    mesh = getattr(sc, "mesh", None)
+    lines = [
+        f"**{sc.name}** ({p.source.kind})",
+        f"- {len(pts)} points, {np.asarray(sc.evecs).shape[1]} eigenfunctions"
+        f" — {p.scene_seconds:.1f} s",
+        f"- size {size}",
+    ]
+    if mesh is not None:
+        lines.append(f"- mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
+    else:
+        lines.append("- no mesh: painting picks cloud points")
+    rep = p.sdf_report
+    if rep is not None:
+        cached = " (cached)" if getattr(rep, "cached", False) else ""
+        fit = _length(rep.mean_abs_surface * float(sc.scale), units)
+        lines.append(
+            f"- SDF: |f| on surface {fit}"
+            f", normal error {rep.mean_normal_angle_deg:.1f}° — {p.sdf_seconds:.1f} s{cached}"
+        )
+    else:
+        lines.append("- SDF: training…")
+    if p.source.description:
+        lines.append(f"- {p.source.description}")
+    return "\n".join(lines)
+
+
+def roi_markdown(n_painted: int, n_points: int) -> str:
+    hint = "" if n_painted else " — **paint the surface before planning**"
+    return f"ROI: **{n_painted}** of {n_points} points ({100 * n_painted / n_points:.1f} %){hint}"
+
+
+def live_markdown(live: Any, update: int) -> str:
+    """The Plan tab's panel for a LiveSnapshot, the ``update``-th redraw."""
+    snap = live.snapshot
+    terms = " · ".join(
+        f"{k} {float(np.asarray(v)[snap.best]):.4g}" for k, v in sorted(snap.terms.items())
+    )
+    return (
+        f"Iteration **{snap.iteration}** / {snap.total} · {snap.elapsed:.1f} s · "
+        f"update #{update}\n\n"
+        f"best V = **{live.best_v:.5g}** (particle {snap.best} of {len(snap.V)})"
+        + (" · polishing" if snap.phase == "polish" else "")
+        + f"\n\n{terms}"
+    )
+
+
+def v_curve(history: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The V plot's ``(x, y)`` from ``(K, 2)`` iteration, best V rows (None: no rows)."""
+    h = np.asarray(history)
+    if len(h) < 1:
+        return None
+    x = h[:, 0] if len(h) > 1 else np.array([h[0, 0], h[0, 0] + 1])
+    y = h[:, 1] if len(h) > 1 else np.array([h[0, 1], h[0, 1]])
+    return x.astype(np.float64), np.maximum(y, 1e-12).astype(np.float64)
+
+
+def finished_markdown(run: Any) -> str:
+    """The Plan tab's panel once a run ended."""
+    return (
+        f"{'Cancelled' if run.cancelled else 'Finished'}: {run.iterations} iterations in "
+        f"{run.seconds:.1f} s, V = {run.metrics.get('V', float('nan')):.5g}"
+    )
+
+
+def run_markdown(run: Any, units: str, result_id: str | None, same_scene: bool) -> str:
+    """The Runs tab's metrics of the selected run (None: none selected)."""
+    if run is None:
+        return "_No run selected._"
+    cfg = run.request.config
+    extra = {
+        "method": run.request.method,
+        "particles × iterations": f"{cfg.n_particles} × {run.iterations}",
+        "steps T": str(run.request.steps),
+        "time": f"{run.seconds:.1f} s",
+    }
+    text = f"**{run.label}** on {run.scene_name}\n\n" + metrics_table(run.metrics, units, extra)
+    if result_id:
+        text += f"\n\nStored as result `{result_id}`"
+    if not same_scene:
+        text += (
+            f"\n\n_Planned on **{run.scene_name}**: load that scene to see the trajectory "
+            "on its surface._"
+        )
+    return text
+
+
+def status_markdown(
+    scene_name: str | None,
+    sdf_ready: bool,
+    warm_seconds: float | None,
+    busy: str | None,
+) -> str:
+    """The status line above the tabs: scene, SDF and JIT state, then the running job."""
+    parts = []
+    if scene_name is not None:
+        parts.append(f"**{scene_name}**")
+        parts.append("SDF ✓" if sdf_ready else "SDF …")
+    if warm_seconds is not None:
+        parts.append(f"JIT warm ✓ ({warm_seconds:.0f} s)")
+    line = " · ".join(parts) or "**tsvec studio**"
+    return line + ("\n\n" + busy if busy else "\n\nReady.")

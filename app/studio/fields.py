@@ -18,13 +18,20 @@ meaning in the core add the core's own check (:func:`plan_field_rule`, :func:`we
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
+import traceback
 from collections.abc import Callable
 from typing import Any
 
 import viser
 
 from tsvec_core import TsvecInputError
+
+from .viser_hooks import gui_input_handle, gui_update_message, send_to_client
+from .worker import describe_exception
+
+log = logging.getLogger("tsvec.studio")
 
 MAX_TEXT = 10_000
 
@@ -162,3 +169,62 @@ def scene_field_rule(name: str) -> Rule:
             SceneConfig(**{name: int(v)})
 
     return Rule(integer=True, check=check)
+
+
+# ---- the gate in front of viser ----------------------------------------------------------------
+class ValueGate:
+    """Checks every GUI value a browser sends, before viser stores or echoes it (installed by
+    :func:`app.studio.viser_hooks.install_gui_gate`; runs on viser's event loop).
+
+    Args:
+        server: the viser server.
+        rules: ``id(handle) -> Rule`` for the fields with a meaning in the core.
+        refused: ``refused(client_id, text)`` tells the sender why (one line).
+    """
+
+    def __init__(
+        self, server: Any, rules: dict[int, Rule], refused: Callable[[int, str], None]
+    ) -> None:
+        self._server = server
+        self._rules = rules
+        self._refused = refused
+
+    def __call__(self, client_id: int, message: Any) -> bool:
+        """True: let viser handle the update. Refused values are not stored: the sender's widget
+        gets the current value back and a notification; every other browser never sees them."""
+        updates = message.updates
+        handle = gui_input_handle(self._server, message.uuid)
+        if handle is None:
+            return True  # viser ignores unknown widgets
+        label = str(getattr(handle, "label", "") or "value")
+        if not isinstance(updates, dict) or set(updates) != {"value"}:
+            # The web client only ever sends {"value": …}; anything else is not a browser.
+            log.warning("refused GUI update of %r with fields %s", label,
+                        sorted(map(str, updates))[:5] if isinstance(updates, dict) else "?",
+                        extra={"event": "gui_refused", "client": client_id})  # fmt: skip
+            return False
+        try:
+            updates["value"] = check_value(handle, updates["value"], self._rules.get(id(handle)))
+            return True
+        except FieldError as e:
+            reason = str(e)
+        except Exception as e:  # a check must never break the event loop
+            log.error("checking %r failed:\n%s", label, traceback.format_exc())
+            reason = describe_exception(e)
+        old = handle.value
+        # Buttons (and button groups, upload buttons) hold no value the browser shows.
+        buttonlike = (
+            viser.GuiButtonHandle,
+            viser.GuiButtonGroupHandle,
+            viser.GuiUploadButtonHandle,
+        )
+        if not isinstance(handle, buttonlike):
+            try:
+                send_to_client(
+                    self._server, client_id, gui_update_message(message.uuid, {"value": old})
+                )
+            except Exception:
+                log.exception("restoring %r in client %s", label, client_id)
+        kept = "" if isinstance(handle, buttonlike) else f"; kept {show(old)}"
+        self._refused(client_id, f"{label}: {reason}{kept}")
+        return False

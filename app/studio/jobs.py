@@ -8,13 +8,14 @@ dataclasses holding numpy arrays, so the GUI thread can draw them while the work
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tsvec_core import TsvecInputError
+from tsvec_core import PlanConfig, PlanResult, TsvecInputError, Weights
 
 from .catalog import SceneSource
 from .worker import JobContext
@@ -68,62 +69,138 @@ class PreparedScene:
 
 @dataclasses.dataclass(frozen=True)
 class PlanRequest:
-    """Everything a plan needs, captured at submit time (GUI values are not read later)."""
+    """Everything a plan needs, captured at submit time (GUI values are not read later).
+
+    Attributes:
+        generation: the scene load this request was made on.
+        roi: ``(P,)`` float32 ROI weights of that scene's points.
+        config: the core's settings (method, particles, iterations, step …).
+        weights: the energy weights of the problem.
+        steps: waypoints ``T`` of the problem (not a PlanConfig setting: ``make_problem``'s).
+    """
 
     generation: int
-    roi: np.ndarray  # (P,) float32
-    method: str
-    n_particles: int
-    iters: int
+    roi: np.ndarray
+    config: PlanConfig
+    weights: Weights
     steps: int
-    kernel_length: float
-    step: float
-    seed: int
-    init_noise: float
-    report_every: float
-    weights: dict[str, float]
-    variant: str = "robust"  # TSVEC/SE update rule (tsvec_core.VARIANTS)
+
+    @property
+    def method(self) -> str:
+        return self.config.method
+
+    def replace(self, **changes: Any) -> PlanRequest:
+        """A copy with ``changes``: request fields, or PlanConfig fields (``n_particles=2``)
+        applied to its config; nothing is checked (:func:`validate_request` does)."""
+        names = PlanConfig.__dataclass_fields__
+        cfg = {k: changes.pop(k) for k in list(changes) if k in names}
+        if cfg:
+            changes["config"] = dataclasses.replace(changes.get("config", self.config), **cfg)
+        return dataclasses.replace(self, **changes)
 
 
 @dataclasses.dataclass(frozen=True)
 class LiveSnapshot:
-    """One streamed plan state (object frame, read-only arrays)."""
+    """One streamed plan state: the core's snapshot and the V curve up to it.
+
+    Attributes:
+        job_id: the worker job streaming it.
+        snapshot: the core's :class:`tsvec_core.Snapshot` (object frame, numpy arrays).
+        V_history: ``(K, 2)`` iteration, best V so far, one row per snapshot of this run.
+    """
 
     job_id: int
-    iteration: int
-    total: int
-    poses: np.ndarray  # (N, T, 7) wxyz_xyz
-    V: np.ndarray  # (N,)
-    terms: dict[str, np.ndarray]  # each (N,), of each particle's best iterate
-    best: int  # the particle holding the lowest V seen so far
-    elapsed: float
-    V_history: np.ndarray  # (K, 2): iteration, best V so far at that snapshot
-    best_V: np.ndarray | None = None  # (N,) each particle's lowest V so far
-    best_poses: np.ndarray | None = None  # (T, 7) the best iterate so far: what Plan returns
-    phase: str = ""  # tsvec: "stein" or "polish"
+    snapshot: Any
+    V_history: np.ndarray
+
+    @property
+    def best_v(self) -> float:
+        """The lowest V seen so far (the status line and the live panel show this number)."""
+        return best_v(self.snapshot)
+
+
+def best_v(snap: Any) -> float:
+    """The lowest V a core Snapshot has seen so far: what the run returns if it stops now."""
+    V = snap.V if getattr(snap, "best_V", None) is None else snap.best_V
+    V = np.asarray(V, dtype=np.float64)
+    return float(V[snap.best]) if V.size else float("nan")
+
+
+@dataclasses.dataclass(frozen=True)
+class StoredResult:
+    """What ``results/`` keeps of a :class:`tsvec_core.PlanResult`: a run restored at start
+    reads the attributes a RunRecord shows from here (``result_id`` names its folder)."""
+
+    result_id: str
+    best_poses: np.ndarray  # (T, 7) wxyz_xyz object frame
+    particles: np.ndarray  # (N, T, 7)
+    V_history: np.ndarray  # (K,)
+    iterations: int
+    status: str
+    message: str
+    metrics: dict[str, float]
 
 
 @dataclasses.dataclass(frozen=True)
 class RunRecord:
-    """A finished (or cancelled) plan of this session."""
+    """A finished (or cancelled) plan of this session, or one restored from ``results/``.
+
+    Attributes:
+        result: the core's PlanResult (a plan of this session) or a :class:`StoredResult`.
+        cancelled: the plan stopped early (its result's status, or a cancel seen by the job).
+        coverage: ``(P,)`` time density of the best path on the cloud, sums to 1.
+        target_density: ``(P,)`` the ROI's target density, sums to 1.
+    """
 
     run_id: int
     job_id: int
     generation: int
     scene_name: str
     request: PlanRequest
-    result: Any  # tsvec_core PlanResult
-    metrics: dict[str, float]
-    best_poses: np.ndarray  # (T, 7) wxyz_xyz object frame
-    particles: np.ndarray  # (N, T, 7)
-    V_history: np.ndarray  # (K,)
-    iterations: int
+    result: PlanResult | StoredResult
     seconds: float
     cancelled: bool
-    status: str  # the core's PlanResult.status (converged, max_iters, cancelled, diverged, …)
-    message: str
-    coverage: np.ndarray  # (P,) time density of the best path on the cloud, sums to 1
-    target_density: np.ndarray  # (P,) the ROI's target density, sums to 1
+    coverage: np.ndarray
+    target_density: np.ndarray
+
+    @property
+    def stored(self) -> bool:
+        """Restored from ``results/`` (no PlanResult in memory)."""
+        return isinstance(self.result, StoredResult)
+
+    @property
+    def best_poses(self) -> np.ndarray:
+        return self.result.best_poses
+
+    @property
+    def particles(self) -> np.ndarray:
+        return self.result.particles
+
+    @property
+    def V_history(self) -> np.ndarray:
+        return self.result.V_history
+
+    @property
+    def iterations(self) -> int:
+        return int(self.result.iterations)
+
+    @property
+    def status(self) -> str:
+        """The core's status: converged, max_iters, cancelled, diverged, time_limit."""
+        return str(self.result.status)
+
+    @property
+    def message(self) -> str:
+        return str(self.result.message)
+
+    @functools.cached_property
+    def metrics(self) -> dict[str, float]:
+        """The result's numeric metrics (mesh units)."""
+        return {
+            k: float(v)
+            for k, v in dict(self.result.metrics).items()
+            if isinstance(v, int | float) and not isinstance(v, bool)
+        }
 
     @property
     def label(self) -> str:
@@ -282,17 +359,18 @@ def train_scene_sdf(
 
 
 def validate_request(req: PlanRequest, n_points: int) -> None:
-    """Reject bad parameters with a message naming the parameter (before any JAX work)."""
-    from tsvec_core import METHODS, Weights
+    """Reject bad parameters with a message naming the parameter (before any JAX work): the
+    studio's caps first, then the core's own check of the whole config (what the worker would
+    run), so that nothing passes here and fails on the worker."""
+    from tsvec_core import METHODS, VARIANTS
 
-    if req.method not in METHODS:
-        raise TsvecInputError(f"method '{req.method}' is not one of {', '.join(METHODS)}")
-    from tsvec_core import VARIANTS
-
-    if req.variant not in VARIANTS:
-        raise TsvecInputError(f"update '{req.variant}' is not one of {', '.join(VARIANTS)}")
+    cfg = req.config
+    if cfg.method not in METHODS:
+        raise TsvecInputError(f"method '{cfg.method}' is not one of {', '.join(METHODS)}")
+    if cfg.variant not in VARIANTS:
+        raise TsvecInputError(f"update '{cfg.variant}' is not one of {', '.join(VARIANTS)}")
     for name, (lo, hi) in PLAN_PARAM_LIMITS.items():
-        v = getattr(req, name)
+        v = req.steps if name == "steps" else getattr(cfg, name)
         try:  # float(): a huge int (10**300) or a string must not raise TypeError here
             ok = not isinstance(v, bool) and bool(np.isfinite(float(v))) and lo <= v <= hi
         except (TypeError, ValueError, OverflowError):
@@ -300,15 +378,13 @@ def validate_request(req: PlanRequest, n_points: int) -> None:
         if not ok:
             shown = repr(v) if len(repr(v)) <= 30 else repr(v)[:20] + "…"
             raise TsvecInputError(f"{name}={shown} must be in [{lo:g}, {hi:g}]")
-    if req.n_particles * req.steps > MAX_POSES:
+    if cfg.n_particles * req.steps > MAX_POSES:
         raise TsvecInputError(
-            f"n_particles × steps = {req.n_particles} × {req.steps} is over {MAX_POSES} poses: "
+            f"n_particles × steps = {cfg.n_particles} × {req.steps} is over {MAX_POSES} poses: "
             "use fewer particles or fewer steps T (memory grows with their product)"
         )
-    try:
-        Weights(**req.weights).validate()  # the core's own check, same message as the CLI
-    except TypeError as exc:
-        raise TsvecInputError(f"unknown weight in {sorted(req.weights)}") from exc
+    cfg.validated()
+    req.weights.validate()  # the core's own check, same message as the CLI
     if req.roi.shape != (n_points,):
         raise TsvecInputError("the ROI does not match the scene: repaint it")
     if not np.any(req.roi > 0.1):
@@ -316,23 +392,6 @@ def validate_request(req: PlanRequest, n_points: int) -> None:
             "the region of interest is empty: paint some points on the surface (Paint tab: "
             "click on the object, or Shift+drag a rectangle), or import an ROI PLY, then Plan"
         )
-
-
-def plan_config(req: PlanRequest) -> Any:
-    """The core's PlanConfig for a request (fields the request does not set keep defaults)."""
-    from tsvec_core import PlanConfig
-
-    return PlanConfig.fast(
-        req.method,
-        n_particles=int(req.n_particles),
-        iters=int(req.iters),
-        step=float(req.step),
-        kernel_length=float(req.kernel_length),
-        seed=int(req.seed),
-        init_noise=float(req.init_noise),
-        report_every=float(req.report_every),
-        variant=str(req.variant),
-    )
 
 
 def coverage_density(
@@ -366,43 +425,22 @@ def run_plan(
     publish: Any,
 ) -> RunRecord:
     """Build the problem, run ``plan()`` streaming snapshots to ``publish``, compute metrics."""
-    from tsvec_core import Weights, make_problem, plan
+    from tsvec_core import make_problem, plan
 
     validate_request(req, len(prepared.scene.points))
     if prepared.sdf is None:
         raise TsvecInputError("the scene's SDF is not trained yet: wait for 'Scene ready'")
     scene = prepared.scene.with_roi(req.roi)
     ctx.progress("Building the problem…", 0.0)
-    problem = make_problem(
-        scene, prepared.sdf, steps=int(req.steps), weights=Weights(**req.weights)
-    )
-    config = plan_config(req)
+    problem = make_problem(scene, prepared.sdf, steps=int(req.steps), weights=req.weights)
     history: list[tuple[int, float]] = []
     t0 = time.monotonic()
     ctx.progress(f"Compiling / running {req.method}…", 0.0)
 
     def on_progress(snap: Any) -> bool:
-        V = np.asarray(snap.V, dtype=np.float64)
-        best = int(snap.best)
-        best_V = np.asarray(snap.best_V, dtype=np.float64)
-        # The lowest V seen so far: what the run returns if it stops now (never goes up).
-        vb = float(best_V[best]) if best_V.size else float("nan")
+        vb = best_v(snap)  # never goes up
         history.append((int(snap.iteration), vb))
-        live = LiveSnapshot(
-            job_id=ctx.job_id,
-            iteration=int(snap.iteration),
-            total=int(snap.total),
-            poses=_readonly(snap.poses),
-            V=_readonly(V),
-            terms={k: _readonly(v) for k, v in dict(snap.terms).items()},
-            best=best,
-            elapsed=float(snap.elapsed),
-            V_history=_readonly(np.asarray(history, dtype=np.float64)),
-            best_V=_readonly(best_V),
-            best_poses=_readonly(snap.best_poses),
-            phase=str(snap.phase),
-        )
-        publish(live)
+        publish(LiveSnapshot(ctx.job_id, snap, _readonly(np.asarray(history, np.float64))))
         ctx.progress(
             f"{req.method}: iteration {snap.iteration}/{snap.total}, best V = {vb:.5g}"
             + (" (polishing)" if snap.phase == "polish" else ""),
@@ -410,18 +448,13 @@ def run_plan(
         )
         return not ctx.cancelled
 
-    result = plan(problem, config, on_progress=on_progress, units=str(scene.units))
+    result = plan(problem, req.config, on_progress=on_progress, units=str(scene.units))
     seconds = time.monotonic() - t0
     best = np.asarray(result.best_poses, dtype=np.float64)
     if not np.all(np.isfinite(best)):
         raise TsvecInputError(
             "the optimisation diverged (non-finite poses): lower the step size or the weights"
         )
-    metrics = {
-        k: float(v)
-        for k, v in dict(result.metrics).items()
-        if isinstance(v, int | float) and not isinstance(v, bool)
-    }
     sigma = float(np.asarray(problem.footprint_sigma))
     mass = np.asarray(scene.mass, dtype=np.float64)
     target = np.asarray(req.roi, dtype=np.float64) * mass
@@ -432,15 +465,8 @@ def run_plan(
         scene_name=str(scene.name),
         request=req,
         result=result,
-        metrics=metrics,
-        best_poses=_readonly(best),
-        particles=_readonly(result.particles),
-        V_history=_readonly(result.V_history),
-        iterations=int(result.iterations),
         seconds=seconds,
         cancelled=bool(result.cancelled) or ctx.cancelled,
-        status=str(result.status),
-        message=str(result.message),
         coverage=_readonly(coverage_density(np.asarray(scene.points), mass, best[:, 4:], sigma)),
         target_density=_readonly(target / max(target.sum(), 1e-300)),
     )
@@ -448,7 +474,7 @@ def run_plan(
 
 def warm_up(ctx: JobContext, prepared: PreparedScene, req: PlanRequest) -> float:
     """Compile the planner for the current shapes with one chunk on a throw-away ROI."""
-    from tsvec_core import Weights, make_problem, plan
+    from tsvec_core import make_problem, plan
 
     t0 = time.monotonic()
     pts = np.asarray(prepared.scene.points)
@@ -456,11 +482,9 @@ def warm_up(ctx: JobContext, prepared: PreparedScene, req: PlanRequest) -> float
     d = np.linalg.norm(pts - pts[0], axis=1)
     roi = (d <= np.quantile(d, 0.05)).astype(np.float32)
     scene = prepared.scene.with_roi(roi)
-    problem = make_problem(
-        scene, prepared.sdf, steps=int(req.steps), weights=Weights(**req.weights)
-    )
+    problem = make_problem(scene, prepared.sdf, steps=int(req.steps), weights=req.weights)
     # Two iterations: the chunk length is a traced value, so this compiles every program a
     # real run of the same shapes uses.
-    cfg = dataclasses.replace(plan_config(req), iters=2)
+    cfg = dataclasses.replace(req.config, iters=2)
     plan(problem, cfg, on_progress=lambda s: not ctx.cancelled)
     return time.monotonic() - t0

@@ -25,6 +25,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from tsvec_core import so3_matrix_from_wxyz, so3_wxyz_from_matrix
+
 ROI_THRESHOLD = 0.1
 """A point is in the ROI when its weight exceeds this (the benchmark's ``green > 0.1``)."""
 
@@ -36,18 +38,6 @@ about ``pi * 5**2 ~ 80`` points, a patch that reads as one solid spot rather tha
 # painted: a round brush on a thin plate must not bleed onto the opposite face, while points
 # across a 90-degree rim (the pot's edge) still are.
 _BRUSH_NORMAL_COS = -0.3
-
-
-def _quat_wxyz_to_matrix(wxyz: np.ndarray) -> np.ndarray:
-    """Rotation matrix ``(3, 3)`` of a unit quaternion ``wxyz`` (normalised here)."""
-    w, x, y, z = np.asarray(wxyz, dtype=np.float64) / np.linalg.norm(wxyz)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,12 +78,12 @@ class CameraView:
         right /= np.linalg.norm(right)
         down = np.cross(forward, right)
         R = np.stack([right, down, forward], axis=1)  # columns: camera x, y, z in world
-        q = _matrix_to_quat_wxyz(R)
+        q = so3_wxyz_from_matrix(R)
         return CameraView(position=position, wxyz=q, fov=float(fov), aspect=float(aspect))
 
     @property
     def R_world_camera(self) -> np.ndarray:
-        return _quat_wxyz_to_matrix(self.wxyz)
+        return so3_matrix_from_wxyz(self.wxyz)
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Project world points ``(P, 3)`` to screen coords ``(P, 2)`` in [0, 1] and depth ``(P,)``.
@@ -115,25 +105,6 @@ class CameraView:
         d_cam = np.array([(uv[0] - 0.5) * 2.0 * t * self.aspect, (uv[1] - 0.5) * 2.0 * t, 1.0])
         d = self.R_world_camera @ d_cam
         return self.position.copy(), d / np.linalg.norm(d)
-
-
-def _matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``wxyz`` of a rotation matrix (Shepperd's method)."""
-    tr = np.trace(R)
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    q = np.asarray(q)
-    return q / np.linalg.norm(q)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -386,3 +357,47 @@ class RoiEditor:
             self._undo.append(self._roi)
             self._roi = self._redo.pop()
             return True
+
+
+# ---- ROI files -----------------------------------------------------------------------------
+def transfer_roi(
+    scene_points: np.ndarray,
+    file_points_mesh: np.ndarray,
+    file_roi: np.ndarray,
+    *,
+    offset: np.ndarray,
+    scale: float,
+    spacing: float,
+) -> np.ndarray:
+    """ROI weights of a colored cloud (mesh frame) carried to the scene's points (object frame).
+
+    Args:
+        scene_points: ``(P, 3)`` the scene's cloud, object frame.
+        file_points_mesh: ``(Q, 3)`` the file's points, mesh frame (``p_obj * scale + offset``).
+        file_roi: ``(Q,)`` their weights.
+        offset, scale: the scene's mesh frame.
+        spacing: the scene's point spacing (object units).
+
+    Returns: ``(P,)`` float32 in [0, 1]: each scene point takes the weight of its nearest file
+    point when that point lies within ``max(3 * spacing, 0.01)`` object units, else 0.
+    """
+    fp = (np.asarray(file_points_mesh, dtype=np.float64) - offset) / scale
+    d, i = cKDTree(fp).query(np.asarray(scene_points, dtype=np.float64), k=1)
+    roi = np.where(d <= max(3.0 * spacing, 0.01), np.asarray(file_roi, dtype=np.float32)[i], 0.0)
+    return np.clip(roi, 0.0, 1.0).astype(np.float32)
+
+
+def roi_ply_bytes(scene, roi: np.ndarray) -> bytes:
+    """A scene's ROI ``(P,)`` as a benchmark-format colored PLY, in the mesh frame and units
+    (the file "Import ROI" and the benchmark read)."""
+    import tempfile
+    from pathlib import Path
+
+    from tsvec_core import save_colored_ply
+
+    pts_mesh = np.asarray(scene.points) * float(scene.scale) + np.asarray(scene.offset)
+    normals = None if scene.normals is None else np.asarray(scene.normals)
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "roi.ply"
+        save_colored_ply(out, pts_mesh, normals, np.asarray(roi))
+        return out.read_bytes()

@@ -31,6 +31,7 @@ Nothing here unpickles: ``np.load(..., allow_pickle=False)``.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import hashlib
 import io
@@ -342,18 +343,40 @@ _jsonable = to_jsonable
 
 
 # ---- studio runs <-> result folders ----------------------------------------------------------
-REQUEST_FIELDS = (
+REQUEST_FIELDS = (  # config.json "request": these PlanConfig fields, then steps and weights
     "method",
     "n_particles",
     "iters",
-    "steps",
     "kernel_length",
     "step",
     "seed",
     "init_noise",
     "report_every",
-    "weights",
 )
+
+
+def request_document(req: Any) -> dict[str, Any]:
+    """config.json's ``request`` of a :class:`~app.studio.jobs.PlanRequest` (the format that
+    :func:`restore_run` reads back)."""
+    doc = {k: getattr(req.config, k) for k in REQUEST_FIELDS}
+    doc.update(steps=int(req.steps), weights=dataclasses.asdict(req.weights))
+    return doc
+
+
+def request_from_document(doc: dict[str, Any], roi: np.ndarray, variant: str) -> Any:
+    """The :class:`~app.studio.jobs.PlanRequest` that :func:`request_document` wrote (its
+    scene not bound yet: ``generation`` -1)."""
+    from tsvec_core import PlanConfig, Weights
+
+    from .jobs import PlanRequest
+
+    types = {"method": str, "seed": int, "n_particles": int, "iters": int}
+    fields = {k: types.get(k, float)(doc[k]) for k in REQUEST_FIELDS}
+    method = fields.pop("method")
+    config = dataclasses.replace(PlanConfig.fast(method), variant=variant, **fields)
+    weights = Weights(**{str(k): float(v) for k, v in dict(doc["weights"]).items()})
+    return PlanRequest(generation=-1, roi=roi, config=config, weights=weights,
+                       steps=int(doc["steps"]))  # fmt: skip
 
 
 def run_files(run: Any, scene: Any, source: Any = None) -> tuple[dict[str, bytes], dict[str, Any]]:
@@ -367,8 +390,6 @@ def run_files(run: Any, scene: Any, source: Any = None) -> tuple[dict[str, bytes
     import tempfile
 
     from tsvec_core import make_trajectory, save_colored_ply, trajectory_bytes
-
-    from .jobs import plan_config
 
     req = run.request
     sc = scene.with_roi(req.roi)
@@ -398,13 +419,16 @@ def run_files(run: Any, scene: Any, source: Any = None) -> tuple[dict[str, bytes
         pts_mesh = np.asarray(sc.points) * float(sc.scale) + np.asarray(sc.offset)
         save_colored_ply(out, pts_mesh, np.asarray(sc.normals), np.asarray(req.roi))
         roi_ply = out.read_bytes()
-    request = {k: getattr(req, k) for k in REQUEST_FIELDS}
     files = {
         "trajectory.json": trajectory_bytes(traj, "json"),
         "metrics.json": json.dumps(_jsonable({**run.metrics, **status}), indent=1).encode(),
         "config.json": json.dumps(
             _jsonable(
-                {"request": request, "plan_config": plan_config(req).to_dict(), "scene": scene_meta}
+                {
+                    "request": request_document(req),
+                    "plan_config": req.config.to_dict(),
+                    "scene": scene_meta,
+                }
             ),
             indent=1,
         ).encode(),
@@ -428,51 +452,40 @@ def run_files(run: Any, scene: Any, source: Any = None) -> tuple[dict[str, bytes
 
 
 def restore_run(store: ResultStore, manifest: dict[str, Any], run_id: int) -> Any:
-    """A :class:`~app.studio.jobs.RunRecord` for a stored run (``result`` None, generation -1:
+    """A :class:`~app.studio.jobs.RunRecord` for a stored run (a StoredResult, generation -1:
     the studio binds it to the current scene when the scene's basis key matches)."""
-    from .jobs import PlanRequest, RunRecord
+    from .jobs import RunRecord, StoredResult
 
     rid = manifest["id"]
     arrays = store.load_arrays(rid)
     cfg = json.loads(store.file_path(rid, "config.json").read_text(encoding="utf-8"))
     metrics = json.loads(store.file_path(rid, "metrics.json").read_text(encoding="utf-8"))
-    r = cfg["request"]
-    w = {str(k): float(v) for k, v in dict(r["weights"]).items()}
-    req = PlanRequest(
-        generation=-1,
-        roi=_ro(arrays["roi"].astype(np.float32)),
-        method=str(r["method"]),
-        n_particles=int(r["n_particles"]),
-        iters=int(r["iters"]),
-        steps=int(r["steps"]),
-        kernel_length=float(r["kernel_length"]),
-        step=float(r["step"]),
-        seed=int(r["seed"]),
-        init_noise=float(r["init_noise"]),
-        report_every=float(r["report_every"]),
-        weights=w,
-    )
+    variant = str(dict(cfg.get("plan_config") or {}).get("variant", "robust"))
+    req = request_from_document(cfg["request"], _ro(arrays["roi"].astype(np.float32)), variant)
     status_keys = ("status", "cancelled", "message", "iterations", "seconds")
+    result = StoredResult(
+        result_id=str(rid),
+        best_poses=_ro(arrays["best_poses"].astype(np.float64)),
+        particles=_ro(arrays["particles"]),
+        V_history=_ro(arrays["V_history"]),
+        iterations=int(manifest.get("iterations", 0)),
+        status=str(manifest.get("status", "")),
+        message=str(manifest.get("message", "")),
+        metrics={
+            k: float(v)
+            for k, v in metrics.items()
+            if k not in status_keys and isinstance(v, int | float) and not isinstance(v, bool)
+        },
+    )
     return RunRecord(
         run_id=run_id,
         job_id=-1,
         generation=-1,
         scene_name=str(cfg["scene"]["name"]),
         request=req,
-        result=None,
-        metrics={
-            k: float(v)
-            for k, v in metrics.items()
-            if k not in status_keys and isinstance(v, int | float) and not isinstance(v, bool)
-        },
-        best_poses=_ro(arrays["best_poses"].astype(np.float64)),
-        particles=_ro(arrays["particles"]),
-        V_history=_ro(arrays["V_history"]),
-        iterations=int(manifest.get("iterations", 0)),
+        result=result,
         seconds=float(manifest.get("seconds", 0.0)),
         cancelled=bool(manifest.get("cancelled", False)),
-        status=str(manifest.get("status", "")),
-        message=str(manifest.get("message", "")),
         coverage=_ro(arrays["coverage"]),
         target_density=_ro(arrays["target_density"]),
     )

@@ -152,3 +152,85 @@ def run_javascript(server: Any, client_id: int, source: str) -> bool:
     from viser import _messages
 
     return send_to_client(server, client_id, _messages.RunJavascriptMessage(source=source))
+
+
+def limit_uploads(
+    server: Any,
+    *,
+    cap_mb: float,
+    inflight_mb: float,
+    stall_s: float,
+    refuse: Callable[[Any, str, str], None],
+) -> Callable[[], None] | None:
+    """Refuse oversized uploads while they arrive (viser buffers a whole upload in memory
+    before the button callback sees it), through viser's file-transfer message handlers.
+
+    An upload over ``cap_mb``, one that would take the unfinished uploads together over
+    ``inflight_mb``, and one that sends nothing for ``stall_s`` is dropped and
+    ``refuse(client, file name, why)`` called (client None when it left). Returns the function
+    that drops stalled uploads (call it periodically), or None when viser has no such handlers
+    (then only the size check after an upload applies)."""
+    try:
+        from viser import _messages
+
+        ws = server._websock_server
+        states = server.gui._current_file_upload_states
+    except Exception:
+        return None
+    cap = int(cap_mb * 1e6)
+    inflight_cap = int(inflight_mb * 1e6)
+    last_seen: dict[str, float] = {}  # transfer uuid -> when it last sent a part
+
+    def drop(client_id, transfer_uuid: str, name: str, why: str) -> None:
+        last_seen.pop(transfer_uuid, None)
+        if states.pop(transfer_uuid, None) is None:
+            return
+        refuse(server.get_clients().get(client_id), name, why)
+
+    def too_big(size: float) -> str:
+        return (
+            f"is {size / 1e6:.1f} MB, over the {cap_mb:g} MB limit: "
+            "decimate the mesh or start the server with a larger --max-upload-mb"
+        )
+
+    def on_start(client_id, msg) -> None:
+        if int(msg.size_bytes) > cap:
+            drop(client_id, msg.transfer_uuid, msg.filename, too_big(msg.size_bytes))
+            return
+        others = sum(
+            int(st.get("total_bytes", 0) or 0)
+            for k, st in list(states.items())
+            if k != msg.transfer_uuid
+        )
+        if others + int(msg.size_bytes) > inflight_cap:
+            busy = (
+                f"was refused: {others / 1e6:.1f} MB of other uploads are still arriving "
+                f"(at most {inflight_mb:g} MB at a time); try again when they finish"
+            )
+            drop(client_id, msg.transfer_uuid, msg.filename, busy)
+            return
+        last_seen[msg.transfer_uuid] = time.monotonic()
+
+    def on_part(client_id, msg) -> None:
+        st = states.get(msg.transfer_uuid)
+        if st is None:
+            last_seen.pop(msg.transfer_uuid, None)
+            return
+        last_seen[msg.transfer_uuid] = time.monotonic()
+        if st.get("transferred_bytes", 0) > cap:
+            drop(client_id, msg.transfer_uuid, st.get("filename", ""),
+                 too_big(st["transferred_bytes"]))  # fmt: skip
+
+    def drop_stalled() -> None:
+        now = time.monotonic()
+        for k, t in list(last_seen.items()):
+            st = states.get(k)
+            if st is None:
+                last_seen.pop(k, None)
+            elif now - t > float(stall_s):
+                drop(st.get("client_id"), k, str(st.get("filename", "")),
+                     f"sent nothing for {now - t:.0f} s and was dropped")  # fmt: skip
+
+    ws.register_handler(_messages.FileTransferStartUpload, on_start)
+    ws.register_handler(_messages.FileTransferPart, on_part)
+    return drop_stalled
