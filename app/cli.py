@@ -68,16 +68,16 @@ def _preset_table() -> str:
         "each value as fast / paper:",
         f"  steps T: {defaults.steps('fast')} / {defaults.steps('paper')} (every method)",
     ]
-    for m in METHODS:
+    for m, spec in METHODS.items():
         f, p = defaults.plan_config(m, "fast"), defaults.plan_config(m, "paper")
         parts = [f"{f.iters} / {p.iters} iterations"]
         if f.n_particles > 1 or p.n_particles > 1:
             parts.insert(0, f"{f.n_particles} / {p.n_particles} particles")
-        if m in ("tsvec", "se"):
+        if spec.stein:
             parts.append(f"step {f.step:g} / {p.step:g}, kernel length {f.kernel_length:g}")
         if f.time_limit or p.time_limit:
             parts.append(f"time limit {f.time_limit:g} / {p.time_limit:g} s")
-        rows.append(f"  {m}: {', '.join(parts)}")
+        rows.append(f"  {m}: {spec.label}, {spec.summary}\n      {', '.join(parts)}")
     return "\n".join(rows)
 
 
@@ -147,7 +147,11 @@ def plan_parser() -> argparse.ArgumentParser:
         choices=("m", "mm", "unitless"),
         help="units of the file (default: the file's or built-in mesh's, else unitless)",
     )
-    p.add_argument("--method", default=defaults.METHOD, choices=METHODS, help="planner")
+    p.add_argument(
+        "--method", default=defaults.METHOD, choices=tuple(METHODS), help="planner (listed below)"
+    )
+    particle_methods = ", ".join(m for m, spec in METHODS.items() if spec.particles)
+    capped_methods = ", ".join(m for m, spec in METHODS.items() if not spec.stein)
     p.add_argument(
         "--preset",
         default=defaults.PRESET,
@@ -155,12 +159,14 @@ def plan_parser() -> argparse.ArgumentParser:
         help="settings preset of the method (values below); the options below override it",
     )
     p.add_argument(
-        "--particles", type=int, help="particles of tsvec, se, batch-gn (default: the preset's)"
+        "--particles",
+        type=int,
+        help=f"particles of {particle_methods} (default: the preset's)",
     )
     p.add_argument(
         "--iters",
         type=int,
-        help="iterations (a cap for gn, batch-gn, lbfgs, ipopt) (default: the preset's)",
+        help=f"iterations (a cap for {capped_methods}) (default: the preset's)",
     )
     p.add_argument("--steps", type=int, help="waypoints T (default: the preset's)")
     p.add_argument("--seed", type=int, default=base.seed, help="seed of the initial noise")

@@ -48,8 +48,7 @@ def plan_config(method: str = METHOD, preset: str = PRESET, **overrides: Any):
 
     if preset not in PRESETS:
         raise TsvecInputError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
-    make = PlanConfig.paper if preset == "paper" else PlanConfig.fast
-    return make(method, **overrides)
+    return PlanConfig.preset(preset, method, **overrides)
 
 
 def cache_dir() -> Path:

@@ -75,12 +75,12 @@ def test_plan_option_arrives_in_the_recorded_config(dest, preset):
 
 def test_plan_kernel_option_reaches_the_stein_parameters():
     """The regression of issue 10 end to end: the option, the config and the optimiser."""
-    from tsvec_core._plan import stein_params
+    from tsvec_core import method_spec
 
     for kernel in ("timestep", "trajectory"):
         args = cli.plan_parser().parse_args(["--scene", "pot", "--kernel", kernel])
         cfg = defaults.plan_config(args.method, args.preset, **cli.plan_overrides(args))
-        assert stein_params(cfg.validated()).kernel == kernel
+        assert method_spec(cfg.method).params(cfg.validated()).kernel == kernel
 
 
 BENCH_SETTINGS = {
@@ -105,9 +105,7 @@ def test_bench_option_arrives_in_the_run_config(method, dest):
     if method == "tsvec-paper" and dest == "kernel":
         value = "trajectory"  # differs from the paper variant's own kernel
     args = bench.build_parser().parse_args([f"--{dest.replace('_', '-')}", str(value)])
-    cfg = bench._plan_config(
-        bench.PROFILES["quick"], method, "bunny", 0, bench.bench_overrides(args)
-    )
+    cfg = bench.run_config(bench.PROFILES["quick"], method, "bunny", 0, bench.bench_overrides(args))
     recorded = cfg.validated().to_dict()  # the run record's "config"
     if field == "n_particles" and method == "gn":
         value = 1  # single-trajectory methods: always one particle
@@ -117,7 +115,7 @@ def test_bench_option_arrives_in_the_run_config(method, dest):
 
 
 def test_bench_paper_variant_entry_is_the_paper_update():
-    cfg = bench._plan_config(bench.PROFILES["quick"], "tsvec-paper", "bunny", 0, {}).validated()
+    cfg = bench.run_config(bench.PROFILES["quick"], "tsvec-paper", "bunny", 0, {}).validated()
     assert cfg.method == "tsvec" and cfg.variant == "paper" and cfg.kernel == "timestep"
-    cfg = bench._plan_config(bench.PROFILES["quick"], "tsvec", "bunny", 0, {}).validated()
+    cfg = bench.run_config(bench.PROFILES["quick"], "tsvec", "bunny", 0, {}).validated()
     assert cfg.variant == "robust" and cfg.kernel == "trajectory"

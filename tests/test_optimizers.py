@@ -6,7 +6,7 @@ import jaxlie
 import numpy as np
 import pytest
 
-from tsvec_core import PlanConfig, Weights, _lie, plan
+from tsvec_core import METHODS, PlanConfig, Weights, _lie, plan
 from tsvec_core._optimizers._stein import SteinParams, stein_update
 from tsvec_core._synthetic import sphere_problem
 
@@ -116,10 +116,12 @@ def small():
     return prob
 
 
+#: By how much plan() must lower the best initial V of each registered method (a new method in
+#: tsvec_core.METHODS needs its entry here: the registry test's stated amount).
 FACTORS = {"gn": 20.0, "batch-gn": 20.0, "lbfgs": 5.0, "ipopt": 5.0, "tsvec": 20.0, "se": 2.0}
 
 
-@pytest.mark.parametrize("method", ["gn", "batch-gn", "lbfgs", "ipopt", "tsvec", "se"])
+@pytest.mark.parametrize("method", list(METHODS))
 def test_each_method_lowers_energy(small, method):
     iters = {"se": 200, "tsvec": 60}.get(method, 100)
     cfg = PlanConfig.fast(method, n_particles=4, iters=iters, report_every=5.0)
