@@ -82,13 +82,13 @@ class PandaModel:
     def tool_site_id(self) -> int:
         return self.model.site(self.tool_site).id
 
-    def set_object_pose(self, wxyz_xyz: np.ndarray) -> None:
+    def set_object_pose(self, T_base_mesh: np.ndarray) -> None:
         """Put the object at ``T_base_mesh`` (wxyz_xyz, (7,)) in ``data`` (mocap pose)."""
         if not self.has_object:
             return
         mid = self.model.body_mocapid[self.model.body(OBJECT_BODY).id]
-        self.data.mocap_quat[mid] = np.asarray(wxyz_xyz[:4], float)
-        self.data.mocap_pos[mid] = np.asarray(wxyz_xyz[4:], float)
+        self.data.mocap_quat[mid] = np.asarray(T_base_mesh[:4], float)
+        self.data.mocap_pos[mid] = np.asarray(T_base_mesh[4:], float)
 
     def forward(self, q: np.ndarray) -> None:
         """Set ``data.qpos = q`` and run MuJoCo kinematics (body/geom/site poses)."""

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tsvec_core import TsvecInputError, so3_matrix_from_wxyz
+from tsvec_core import TsvecInputError, so3_matrix_from_wxyz, so3_wxyz_from_matrix
 
 from ._ik import IkConfig, IkResult, solve_ik
 from ._model import PandaModel
@@ -311,11 +311,10 @@ def suggest_placement(
             return proxy_scores(rm, f, a).key(False)
         # T_base_mesh of each candidate (what _candidate builds, vectorised): the start yawed
         # by g about the vertical through c0, then c0 moved to c.
-        h = 0.5 * g
-        qz = np.stack([np.cos(h), np.zeros_like(h), np.zeros_like(h), np.sin(h)], -1)
-        Tbo = np.concatenate([_quat_mul(qz, start.T_base_mesh[:4]),
-                              rotz(g, (start.translation - c0)[None])[:, 0] + c], -1)  # fmt: skip
-        return proxy_scores(rm, f, a, Tbo, dist).key(True)
+        R_bm = np.swapaxes(rotz(g, start.rotation.T), 1, 2)  # Rz(g) @ R_start, (C, 3, 3)
+        t_bm = rotz(g, (start.translation - c0)[None])[:, 0] + c
+        Ts_base_mesh = np.concatenate([so3_wxyz_from_matrix(R_bm), t_bm], -1)
+        return proxy_scores(rm, f, a, Ts_base_mesh, dist).key(True)
 
     # 2. coarse grid, reachability only, at the canonical azimuth 0 (the map's symmetry)
     idx_a = np.unique(np.linspace(0, T - 1, min(T, map_waypoints)).round().astype(int))
@@ -453,15 +452,6 @@ def suggest_placement(
     if explore(head) and (not best_params or local_search()) and explore(tail):
         local_search()
     return done(best_rep, best)
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of wxyz quaternions (…, 4) ⊗ (4,)."""
-    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
-    w2, x2, y2, z2 = b
-    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2],
-                    -1)  # fmt: skip
 
 
 def _candidate(start: Placement, pivot: np.ndarray, yaw_rad: float, centre: np.ndarray):

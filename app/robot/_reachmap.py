@@ -366,12 +366,12 @@ def proxy_scores(
     rm: ReachMap,
     flange: np.ndarray,
     axis: np.ndarray,
-    T_base_mesh: np.ndarray | None = None,
+    Ts_base_mesh: np.ndarray | None = None,
     dist: ObjectDistance | None = None,
 ) -> ProxyScore:
     """Score candidates from flange positions/pen axes (C, W, 3) in the base frame.
 
-    With ``T_base_mesh`` (C, 7) wxyz_xyz and ``dist``, the kept configurations are also
+    With ``Ts_base_mesh`` (C, 7) wxyz_xyz and ``dist``, the kept configurations are also
     checked for joint 1's limits and against the object (see the module docstring).
     """
     cnt, kept, phi = rm.lookup(flange, axis)
@@ -380,7 +380,7 @@ def proxy_scores(
     n_reach = reach.sum(axis=-1)
     az = np.ptp(np.unwrap(phi, axis=-1), axis=-1)
     W = cnt.shape[-1]
-    if T_base_mesh is None:
+    if Ts_base_mesh is None:
         return ProxyScore(n_reach, n_reach, dex, az, W)
     C = cnt.shape[0]
     ids = kept.reshape(-1)
@@ -400,7 +400,7 @@ def proxy_scores(
             y = s[:, None] * pts[:, :, 0] + c[:, None] * pts[:, :, 1]
             pb = np.stack([x, y, pts[:, :, 2]], -1)  # (n, P, 3) base frame
             cand = np.repeat(np.arange(C), W * kept.shape[-1])[has]
-            T = np.asarray(T_base_mesh, float)
+            T = np.asarray(Ts_base_mesh, float)
             R = so3_matrix_from_wxyz(T[:, :4])[cand]  # (n, 3, 3)
             po = np.matmul(pb - T[cand, None, 4:], R)  # rows: R^T (p - t)
             good &= np.all(dist(po) >= radii[None], axis=1)
