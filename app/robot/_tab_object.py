@@ -31,7 +31,8 @@ class RobotObject:
         mesh: the mesh in the mesh frame and units (None for a cloud without mesh).
         points: (P, 3) scene points in the mesh frame (drawn when there is no mesh).
         bounds: (2, 3) bounding box in mesh units; extent: its longest side.
-        scene: the :class:`tsvec_core.Scene` (maps object-frame poses to the mesh frame).
+        scene: the :class:`tsvec_core.Scene` (maps object-frame poses to the mesh frame);
+            holding it also keeps ``id(scene)`` of the key from being reused.
     """
 
     key: tuple

@@ -282,7 +282,10 @@ class RobotTab:
         applied to the numbers and replayed, a worse one never."""
         inp = self._inputs()
         auto, budget = bool(self.ui.auto_place.value), self.suggest_budget_s
-        compute = lambda: jobs.solve(self._models, inp, auto=auto, budget_s=budget)  # noqa: E731
+
+        def compute() -> jobs.SolveOutcome:
+            return jobs.solve(self._models, inp, auto=auto, budget_s=budget)
+
         return self._submit("Solve IK", compute, lambda out: self._show_solve(inp, out, auto))
 
     def _show_solve(self, inp: jobs.JobInputs, out: jobs.SolveOutcome, auto: bool) -> None:
