@@ -238,7 +238,6 @@ def test_empty_roi_and_bad_params_are_refused(studio):
 
 
 def test_plan_streams_cancel_latest_wins_and_download(studio, fake_plan, tmp_path):
-    import dataclasses
 
     from tsvec_core._trajectory_io import load_trajectory
 

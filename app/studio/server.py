@@ -172,7 +172,7 @@ class Studio:
                 self.server,
                 cap_mb=options.upload_cap_mb,
                 inflight_mb=options.upload_inflight_mb or 2 * options.upload_cap_mb,
-                stall_s=options.upload_stall_s,
+                stall_s=lambda: options.upload_stall_s,
                 refuse=self._upload_refused,
             )
             or _warn_upload_cap()

@@ -159,14 +159,15 @@ def limit_uploads(
     *,
     cap_mb: float,
     inflight_mb: float,
-    stall_s: float,
+    stall_s: Callable[[], float],
     refuse: Callable[[Any, str, str], None],
 ) -> Callable[[], None] | None:
     """Refuse oversized uploads while they arrive (viser buffers a whole upload in memory
     before the button callback sees it), through viser's file-transfer message handlers.
 
     An upload over ``cap_mb``, one that would take the unfinished uploads together over
-    ``inflight_mb``, and one that sends nothing for ``stall_s`` is dropped and
+    ``inflight_mb``, and one that sends nothing for ``stall_s()`` seconds (read each time: it
+    may change) is dropped and
     ``refuse(client, file name, why)`` called (client None when it left). Returns the function
     that drops stalled uploads (call it periodically), or None when viser has no such handlers
     (then only the size check after an upload applies)."""
@@ -227,7 +228,7 @@ def limit_uploads(
             st = states.get(k)
             if st is None:
                 last_seen.pop(k, None)
-            elif now - t > float(stall_s):
+            elif now - t > float(stall_s()):
                 drop(st.get("client_id"), k, str(st.get("filename", "")),
                      f"sent nothing for {now - t:.0f} s and was dropped")  # fmt: skip
 
