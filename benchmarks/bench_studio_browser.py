@@ -68,7 +68,7 @@ def main() -> int:
             page.get_by_role("button", name="Load scene").wait_for(timeout=60_000)
             client = _wait(lambda: next(iter(studio.server.get_clients().values()), None), 30,
                            "the browser")  # fmt: skip
-            pts = np.asarray(studio.prepared.scene.points)
+            pts = np.asarray(studio.session.prepared.scene.points)
             center = 0.5 * (pts.min(0) + pts.max(0))
             eye = center + np.array([0.0, 0.3, 1.3])
 
@@ -91,28 +91,28 @@ def main() -> int:
                 page.mouse.click(box["x"] + uv[0] * box["width"], box["y"] + uv[1] * box["height"])
                 time.sleep(0.5)  # the viewer throttles clicks
             time.sleep(2.0)  # the last dabs' callbacks
-            n_roi = int(studio.editor.n_painted)
+            n_roi = int(studio.session.editor.n_painted)
             page.screenshot(path=str(shots / "paint.png"))
             print(f"painted {n_roi} points with {a.dabs} dabs of the default brush")
             page.get_by_role("tab", name="Plan").click()
             page.get_by_role("button", name="Fast (CPU)", exact=True).click()
             time.sleep(1.0)
-            n_runs = len(studio.runs)
+            n_runs = len(studio.session.runs)
             shown: list[float] = []
             t_plan = time.monotonic()
             page.get_by_role("button", name="Plan", exact=True).click()
-            while len(studio.runs) == n_runs and time.monotonic() - t_plan < 900:
+            while len(studio.session.runs) == n_runs and time.monotonic() - t_plan < 900:
                 txt = page.evaluate("() => document.body.innerText")
                 shown += [float(v) for v in re.findall(r"best V = ([0-9.eE+-]+)", txt)]
                 time.sleep(0.5)
             wall = time.monotonic() - t_plan
-            run = studio.runs[-1]
+            run = studio.session.runs[-1]
             page.screenshot(path=str(shots / "result.png"))
             m = run.metrics
-            size = float(studio.prepared.scene.scale)
+            size = float(studio.session.prepared.scene.scale)
             req = run.request
             print(
-                f"plan: {req.method} {req.n_particles} particles, T = {req.steps}, "
+                f"plan: {req.method} {req.config.n_particles} particles, T = {req.steps}, "
                 f"{run.iterations} iterations, {run.status}, {wall:.1f} s from Plan to the "
                 f"result (plan() {run.seconds:.1f} s)"
             )

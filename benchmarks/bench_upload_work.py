@@ -110,8 +110,8 @@ def main() -> None:
         outcome = ""
         try:
             studio.upload_mesh(name, data)
-            ok = studio.worker.wait_idle(900)
-            p = studio.prepared
+            ok = studio.wait_idle(900)
+            p = studio.session.prepared
             outcome = (
                 f"prepared {len(p.scene.points)} points"
                 if ok and p is not None and p.source.name == name.rsplit(".", 1)[0]

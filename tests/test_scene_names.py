@@ -214,10 +214,10 @@ def test_studio_plan_tab_and_caches_match_the_cli(tmp_path_factory, monkeypatch)
     try:
         args = plan_parser().parse_args(["--scene", "pot"])
         cfg = defaults.plan_config(args.method, args.preset)
-        assert studio._steps.value == defaults.steps(args.preset)
-        assert studio._method_dd.value == args.method
-        assert studio._n_particles.value == cfg.n_particles
-        assert studio._iters.value == cfg.iters
+        assert studio.ui.steps.value == defaults.steps(args.preset)
+        assert studio.ui.method_dd.value == args.method
+        assert studio.ui.n_particles.value == cfg.n_particles
+        assert studio.ui.iters.value == cfg.iters
         assert studio.cache_dir == cache.resolve()  # where `tsvec plan --cache-dir` defaults to
         # The CLI's path (app.scenes, default cache folder) finds what the studio prepared: the
         # same mesh and settings hit the basis cache and the SDF cache, nothing is prepared again.

@@ -50,12 +50,12 @@ def _get(url: str, timeout: float = 5.0) -> tuple[int, float]:
 def test_many_clients_paint_and_plan(studio):
     results = studio.results
     # Compile once up front (a real plan), so the clients' plans run and stream.
-    studio.editor.set(np.ones(len(studio.editor.roi), np.float32))
-    studio.submit_plan(studio.plan_request())
-    assert studio.worker.wait_idle(240), "the first (compiling) plan did not finish"
+    studio.session.editor.set(np.ones(len(studio.session.editor.roi), np.float32))
+    studio.planner.submit_plan(studio.planner.plan_request())
+    assert studio.wait_idle(240), "the first (compiling) plan did not finish"
     n_done0 = len(results.list())
     assert n_done0 == 1
-    studio.editor.clear()
+    studio.session.editor.clear()
 
     stop = threading.Event()
     probes: list[tuple[int, float]] = []
@@ -101,7 +101,7 @@ def test_many_clients_paint_and_plan(studio):
     for t in threads:
         t.join(120)
     assert not any(t.is_alive() for t in threads), "a client session hung"
-    assert studio.worker.wait_idle(120), "the plan queue did not drain"
+    assert studio.wait_idle(120), "the plan queue did not drain"
     busy_s = time.monotonic() - t0
     time.sleep(0.5)
     stop.set()
@@ -151,11 +151,11 @@ def test_many_clients_paint_and_plan(studio):
     )
 
     # Shared session invariants.
-    roi = np.asarray(studio.editor.roi)
+    roi = np.asarray(studio.session.editor.roi)
     assert set(np.unique(roi)) <= {0.0, 1.0}
     assert studio.worker.alive and studio.worker.current() is None
-    assert len(studio.runs) <= MAX_RUNS
-    assert "Ready." in studio._status_md.content
+    assert len(studio.session.runs) <= MAX_RUNS
+    assert "Ready." in studio.ui.status.content
     # Every run that finished is a complete folder; nothing partial.
     listed = results.list()
     assert len(listed) >= n_done0 + 1, "no client plan finished or was kept as cancelled"
