@@ -109,7 +109,7 @@ def main() -> None:
         t0 = time.monotonic()
         outcome = ""
         try:
-            studio.upload_mesh(name, data)
+            studio.scenes.upload_mesh(name, data)
             ok = studio.wait_idle(900)
             p = studio.session.prepared
             outcome = (

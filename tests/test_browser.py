@@ -104,7 +104,7 @@ def test_studio_in_browser(studio):
     from tsvec_core._trajectory_io import load_trajectory
 
     assert Path(CHROMIUM).exists(), f"chromium not found at {CHROMIUM} (.ci/run installs it)"
-    pot = next((s for s in studio.sources if s.kind == "builtin" and "pot" in s.name), None)
+    pot = next((s for s in studio.scenes.sources if s.kind == "builtin" and "pot" in s.name), None)
     assert pot is not None, "static_meshes/ has no pot"
     ARTIFACTS.mkdir(exist_ok=True)
     t_start = time.monotonic()

@@ -208,21 +208,21 @@ def test_bad_uploads_through_the_upload_path(studio):
     corpus = bad_corpus()
     assert len(corpus) >= 200, len(corpus)
     before_scene, before_roi = studio.session.prepared, np.asarray(studio.session.editor.roi).copy()
-    before_sources = [s.key for s in studio._all_sources()]
+    before_sources = [s.key for s in studio.scenes.all_sources()]
     for name, data, what in corpus:
         with pytest.raises(TsvecInputError) as ei:
-            studio.upload_mesh(name, data)
+            studio.scenes.upload_mesh(name, data)
         _assert_clean_message(str(ei.value), studio)
         assert studio.session.prepared is before_scene, (name, what)
     # The button callback (the guard) turns the same error into a notification, no exception.
     n0 = len(studio.notes)
     studio.ui.upload_btn._impl.value = __import__("viser").UploadedFile("bad.obj", b"\x00\x01")
-    studio._guard("Upload")(studio._on_upload)(None)
+    studio._guard("Upload")(studio.scenes.on_upload)(None)
     assert studio.notes[n0:] and studio.notes[-1][2] and "bad.obj" in studio.notes[-1][1]
     assert studio.wait_idle(30) and studio.worker.alive
     assert studio.session.prepared is before_scene
     np.testing.assert_array_equal(studio.session.editor.roi, before_roi)
-    assert [s.key for s in studio._all_sources()] == before_sources, "bad uploads were listed"
+    assert [s.key for s in studio.scenes.all_sources()] == before_sources, "bad uploads were listed"
     assert list(studio.upload_dir.iterdir()) == [], "bad uploads were kept on disk"
 
 
@@ -629,7 +629,7 @@ def test_declared_work_is_refused_at_the_header(studio, tmp_path):
 
     for name, data, expect in declared_work_corpus():
         with pytest.raises(TsvecInputError) as ei:
-            studio.upload_mesh(name, data)
+            studio.scenes.upload_mesh(name, data)
         msg = str(ei.value)
         _assert_clean_message(msg, studio)
         assert expect in msg and name in msg, (name, msg)
@@ -686,10 +686,10 @@ def test_big_clouds_are_sampled_down_small_ones_refused(studio):
     after 205 s in the worker). Changes the scene: keep this test last."""
     tiny = _ply_cloud(n=20)
     with pytest.raises(TsvecInputError) as ei:
-        studio.upload_mesh("tiny.ply", tiny)
+        studio.scenes.upload_mesh("tiny.ply", tiny)
     assert "20 points is too small" in str(ei.value), ei.value
     n_cap = int(studio.ui.npts_num.value)
-    studio.upload_mesh("big.ply", _ply_cloud(n=3000))
+    studio.scenes.upload_mesh("big.ply", _ply_cloud(n=3000))
     assert studio.wait_idle(240)
     assert studio.session.prepared is not None and studio.session.prepared.source.name == "big"
     assert len(studio.session.prepared.scene.points) == n_cap == 400
@@ -707,16 +707,16 @@ def test_large_uploads_parse_in_a_child_process(studio, monkeypatch):
     for name, data in (("bad.obj", b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n"),
                        ("bad.glb", _valid_files()[".glb"][:-40])):  # fmt: skip
         with pytest.raises(TsvecInputError) as ei:
-            studio.upload_mesh(name, data)
+            studio.scenes.upload_mesh(name, data)
         _assert_clean_message(str(ei.value), studio)
         assert name in str(ei.value)
     monkeypatch.setattr(studio.options, "parse_timeout_s", 0.05)
     with pytest.raises(TsvecInputError, match="took more than 0.05 s to read"):
-        studio.upload_mesh("slow.obj", _valid_files()[".obj"])
+        studio.scenes.upload_mesh("slow.obj", _valid_files()[".obj"])
     left = [p.name for p in studio.upload_dir.iterdir() if "bad" in p.name or "slow" in p.name]
     assert left == [], left
     monkeypatch.setattr(studio.options, "parse_timeout_s", 120.0)
-    studio.upload_mesh("box.obj", _valid_files()[".obj"])
+    studio.scenes.upload_mesh("box.obj", _valid_files()[".obj"])
     src = studio.uploads.sources[-1]
     assert parsed_path(src.path).is_file()  # what the child parsed, used by the scene job
     assert studio.wait_idle(240)

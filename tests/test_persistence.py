@@ -289,7 +289,7 @@ def test_upload_cap_holds_on_disk_across_restarts(tmp_path_factory):
         assert len(uploads) == MAX_UPLOADS_LISTED
         assert uploads[0] == f"{5:08x}-box5.obj"  # the five oldest went
         assert kept_parse.name in names and len(names) == MAX_UPLOADS_LISTED + 1
-        listed = [src.label for src in s2._all_sources() if src.kind == "upload"]
+        listed = [src.label for src in s2.scenes.all_sources() if src.kind == "upload"]
         assert len(listed) == MAX_UPLOADS_LISTED and "upload: box24.obj" in listed
     finally:
         s2.close()

@@ -221,7 +221,7 @@ def test_studio_plan_tab_and_caches_match_the_cli(tmp_path_factory, monkeypatch)
         assert studio.cache_dir == cache.resolve()  # where `tsvec plan --cache-dir` defaults to
         # The CLI's path (app.scenes, default cache folder) finds what the studio prepared: the
         # same mesh and settings hit the basis cache and the SDF cache, nothing is prepared again.
-        ball = next(s for s in studio.sources if s.name == "ball")
+        ball = next(s for s in studio.scenes.sources if s.name == "ball")
         scene = scenes.resolve_scene(str(ball.path), config=studio.scene_config)
         assert scene.cache_hit
         _, report = scenes.scene_sdf(scene, studio.sdf_config)

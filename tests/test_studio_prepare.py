@@ -57,16 +57,16 @@ def test_a_newer_load_kills_the_running_preparation(studio, monkeypatch):
     src = studio.session.prepared.source
     # A preparation far too big to finish soon (200k points, 1500 modes) ...
     big = dataclasses.replace(studio.scene_config, n_points=200_000, n_eig=1500)
-    monkeypatch.setattr(studio, "_current_scene_config", lambda: big)
-    first = studio.load_source(src)
+    monkeypatch.setattr(studio.scenes, "_current_scene_config", lambda: big)
+    first = studio.scenes.load_source(src)
     t0 = time.monotonic()
     while time.monotonic() - t0 < 60 and not procs:
         time.sleep(0.05)
     assert procs, "the preparation did not start a child process"
     time.sleep(1.0)
     # ... is replaced by a small one: the child is killed, the job ends as cancelled.
-    monkeypatch.setattr(studio, "_current_scene_config", lambda: studio.scene_config)
-    studio.load_source(src)
+    monkeypatch.setattr(studio.scenes, "_current_scene_config", lambda: studio.scene_config)
+    studio.scenes.load_source(src)
     assert studio.wait_idle(240)
     assert procs[0].poll() is not None and procs[0].returncode != 0  # killed, not finished
     kinds = [ev.kind for ev in events if ev.job_id == first]

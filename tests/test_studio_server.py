@@ -308,12 +308,12 @@ def test_plan_errors_keep_previous_result(studio, fake_plan):
 def test_bad_uploads_leave_the_scene(studio):
     scene_before = studio.session.prepared
     with pytest.raises(TsvecInputError, match="unsupported file type"):
-        studio.upload_mesh("evil.exe", b"MZ...")
+        studio.scenes.upload_mesh("evil.exe", b"MZ...")
     with pytest.raises(TsvecInputError, match="over the 0.5 MB limit"):
-        studio.upload_mesh("big.obj", b"v 0 0 0\n" * 100_000)
+        studio.scenes.upload_mesh("big.obj", b"v 0 0 0\n" * 100_000)
     # Parse errors are refused at once (the file is parsed before anything is queued).
     with pytest.raises(TsvecInputError, match="upload 'garbage.obj'"):
-        studio.upload_mesh("../../garbage.obj", b"\x00\xff not a mesh \x00" * 10)
+        studio.scenes.upload_mesh("../../garbage.obj", b"\x00\xff not a mesh \x00" * 10)
     assert studio.wait_idle(60)
     assert studio.session.prepared is scene_before
     assert not any(".." in p.name for p in studio.upload_dir.iterdir())
@@ -336,21 +336,21 @@ def test_roi_export_import_round_trip(studio):
 def test_units_edit_rescales_exports_only(studio):
     studio.ui.units_dd.value = "mm"
     studio.ui.size_num.value = 200.0
-    studio._apply_units()
+    studio.scenes.apply_units()
     assert studio.sync()  # the panels are written by the drawing thread
     sc = studio.session.prepared.scene
     assert sc.units == "mm" and sc.scale == pytest.approx(200.0)
     assert "200.00 mm × 100.00 mm × 50.00 mm" in studio.ui.scene_md.content
     studio.ui.units_dd.value = "m"
     studio.ui.size_num.value = 0.2
-    studio._apply_units()
+    studio.scenes.apply_units()
     assert studio.session.prepared.scene.scale == pytest.approx(0.2)
 
 
 def test_latest_scene_load_wins(studio):
-    a = studio.source_by_label("Ball")
-    b = studio.source_by_label("box")
-    studio.load_source(a)
-    studio.load_source(b)
+    a = studio.scenes.source_by_label("Ball")
+    b = studio.scenes.source_by_label("box")
+    studio.scenes.load_source(a)
+    studio.scenes.load_source(b)
     assert studio.wait_idle(180)
     assert studio.session.prepared.source.name == "box" and studio.session.prepared.sdf is not None

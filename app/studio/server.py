@@ -26,7 +26,6 @@ stay.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import logging
 import os
@@ -48,31 +47,24 @@ from . import render
 from .access import AccessPolicy
 from .brush import Brush
 from .catalog import (
-    UNITS,
-    SceneSource,
-    benchmark_sources,
-    builtin_sources,
     initial_source,
     safe_upload_name,
-    store_upload,
 )
 from .fields import Rule, ValueGate, plan_field_rule, scene_field_rule, weight_rule
 from .gate import HttpGate
 from .jobs import (
     PreparedScene,
     RunRecord,
-    load_scene,
-    min_scene_points,
-    train_scene_sdf,
 )
 from .options import StudioOptions
 from .planner import Planner
 from .pump import Pump
 from .results import ResultStore
+from .scenes import SceneDesk
 from .session import Session
 from .tabs import ActiveTabs
-from .ui import MAX_SIZE, MIN_SIZE, Presets, build_ui
-from .uploads import MAX_UPLOADS_LISTED, UploadShelf, check_parses, delete_upload
+from .ui import Presets, build_ui
+from .uploads import MAX_UPLOADS_LISTED, UploadShelf
 from .views import Views
 from .viser_hooks import gated_serve, install_gui_gate, limit_uploads
 from .worker import JobEvent, Worker, describe_exception
@@ -117,7 +109,6 @@ class Studio:
         self.sdf_config = options.sdf_config or SdfConfig()
         self.session = Session()
         self.closed = threading.Event()
-        self.sources: list[SceneSource] = []
         self.uploads = UploadShelf(self.upload_dir)
         self.results = ResultStore(self.data_dir / "results") if options.persist else None
         self.run_selected_callbacks: list[Callable[[RunRecord | None], None]] = []
@@ -163,6 +154,7 @@ class Studio:
                                self.notify, options)  # fmt: skip
         self.brush = Brush(self.ui, self.session, self.pump, self.tabs, self.notify,
                            self.upload_dir, options.upload_cap_mb)  # fmt: skip
+        self.scenes = SceneDesk(self)
         install_gui_gate(self.server, ValueGate(self.server, self._rules(), self._refused))
         self._wire()
         self.server.on_client_connect(self._on_connect)
@@ -189,14 +181,14 @@ class Studio:
         self.uploads.restore()
         self.planner.restore_results()
         self.pump.start()
-        self.refresh_sources()
-        first = initial_source(self._all_sources(), options.initial_scene)
+        self.scenes.refresh_sources()
+        first = initial_source(self.scenes.all_sources(), options.initial_scene)
         if first is not None:
-            self.load_source(first)
-        elif not self._all_sources():
-            self._say("No built-in meshes found: upload a mesh in the Scene tab.")
+            self.scenes.load_source(first)
+        elif not self.scenes.all_sources():
+            self.scenes.say("No built-in meshes found: upload a mesh in the Scene tab.")
         else:
-            self._say("Choose a scene in the **Scene** tab and press **Load scene**.")
+            self.scenes.say("Choose a scene in the **Scene** tab and press **Load scene**.")
 
     # ================================================================ lifecycle ================
     @property
@@ -323,9 +315,7 @@ class Studio:
 
     def _wire(self) -> None:
         g, ui, mark = self._guard, self.ui, self.pump.mark
-        ui.load_btn.on_click(g("Load scene")(lambda e: self._load_selected()))
-        ui.upload_btn.on_upload(g("Upload")(self._on_upload))
-        ui.units_btn.on_click(g("Units")(lambda e: self._apply_units()))
+        self.scenes.wire(g)
         ui.up_dd.on_update(g("View")(lambda e: mark("up")))
         for h in (ui.show_mesh, ui.show_points, ui.point_size):
             h.on_update(g("View")(lambda e: mark("geometry")))
@@ -372,10 +362,6 @@ class Studio:
     def _on_tab_change(self, client: Any, label: str) -> None:
         self.pump.post(("tab", client, label))
 
-    def _say(self, text: str) -> None:
-        """A message in the status line (until the next job reports)."""
-        self.pump.post(("text", self.ui.status, text))
-
     def _on_preset(self, event) -> None:
         which = self.presets.by_label(self.ui.preset.value)
         if not self.presets.apply(which):
@@ -384,105 +370,6 @@ class Studio:
             self.notify("Preset", f"The {PRESET_LABELS[which]} values for "
                         f"{self.ui.method_dd.value} are already set.",
                         client=getattr(event, "client", None))  # fmt: skip
-
-    # ================================================================== scenes ================
-    def refresh_sources(self) -> None:
-        self.sources = builtin_sources(self.options.mesh_dir) + benchmark_sources(self.data_dir)
-        self.ui.source_dd.options = [s.label for s in self._all_sources()] or ["(none)"]
-
-    def _all_sources(self) -> list[SceneSource]:
-        return self.sources + self.uploads.sources
-
-    def source_by_label(self, label: str) -> SceneSource | None:
-        for s in self._all_sources():
-            if s.label == label or s.key == label or s.name == label:
-                return s
-        return None
-
-    def _load_selected(self) -> None:
-        src = self.source_by_label(self.ui.source_dd.value)
-        if src is None:
-            raise TsvecInputError("choose a scene in the list first (or upload a mesh)")
-        self.load_source(src)
-
-    def _on_upload(self, event) -> None:
-        f = self.ui.upload_btn.value
-        self.upload_mesh(f.name, f.content)
-
-    def upload_mesh(self, filename: str, content: bytes) -> int:
-        """What the upload button does: check, store, list and load a mesh file.
-
-        Raises TsvecInputError at once for a bad name, type, size or a file that does not parse
-        (it is deleted; the current scene stays); scene-preparation errors arrive later as a
-        notification from the worker. Returns the job id.
-        """
-        f = viser.UploadedFile(filename, content)
-        path = store_upload(self.upload_dir, f.name, f.content, self.options.upload_cap_mb)
-        shown = safe_upload_name(f.name)
-        o = self.options
-        # A large file is parsed in a child process (bounded time and memory; the GIL stays
-        # free for the event loop); the scene job reuses what it parsed.
-        child = len(f.content) > float(o.parse_inline_mb) * 1e6
-        mesh, cloud = check_parses(path, shown, child=child, timeout_s=o.parse_timeout_s,
-                                   memory_mb=o.parse_memory_mb)  # fmt: skip
-        if cloud is not None:
-            need = min_scene_points(self._current_scene_config())
-            if len(cloud.points) < need:
-                delete_upload(path)
-                raise TsvecInputError(
-                    f"upload '{shown}': a cloud of {len(cloud.points)} points is too small: "
-                    f"these settings need at least {need} (Preparation → Eigenfunctions + 2, "
-                    "and the footprint's neighbours); upload a denser cloud or lower them"
-                )
-        del mesh, cloud
-        p = self.session.prepared
-        src = self.uploads.add(path, current_key=None if p is None else p.source.key)
-        self.refresh_sources()
-        self.ui.source_dd.value = src.label
-        self.notify("Upload", f"{shown}: {len(f.content) / 1e6:.2f} MB received, preparing…")
-        return self.load_source(src)
-
-    def _current_scene_config(self) -> Any:
-        return dataclasses.replace(self.scene_config, n_points=int(self.ui.npts_num.value),
-                                   n_eig=int(self.ui.neig_num.value))  # fmt: skip
-
-    def load_source(self, src: SceneSource) -> int:
-        """Prepare a scene in the background (latest request wins; the old scene stays usable
-        until the new one is ready). Returns the worker job id."""
-        gen = self.session.next_generation()
-        scene_cfg = self._current_scene_config()
-        sdf_cfg = dataclasses.replace(self.sdf_config, steps=int(self.ui.sdf_steps_num.value))
-        cache = self.cache_dir
-        min_child = int(self.options.prepare_child_min_points)
-        in_child = 0 < min_child <= int(scene_cfg.n_points)
-
-        def job(ctx):
-            prepared = load_scene(ctx, src, generation=gen, scene_config=scene_cfg,
-                                  cache_dir=cache, in_child=in_child)  # fmt: skip
-            ctx.check_cancelled()
-            ctx.progress("Scene ready to paint; training the SDF…", payload=prepared)
-            return train_scene_sdf(ctx, prepared, sdf_config=sdf_cfg, cache_dir=cache)
-
-        self._say(f"Preparing **{src.label}**…")
-        return self.worker.submit(
-            "scene", f"Preparing '{src.label}'", job, preempts=("plan", "warmup")
-        )
-
-    def _apply_units(self) -> None:
-        p = self.session.prepared
-        if p is None:
-            raise TsvecInputError("no scene loaded")
-        units, size = self.ui.units_dd.value, float(self.ui.size_num.value)
-        if not (np.isfinite(size) and MIN_SIZE <= size <= MAX_SIZE):
-            raise TsvecInputError(
-                f"Longest side must be a number in [{MIN_SIZE:g}, {MAX_SIZE:g}], got {size:g}"
-            )
-        if units not in UNITS:
-            raise TsvecInputError(f"Units must be one of {', '.join(UNITS)}, got {units!r}")
-        self.session.rescale(p, units, size)
-        self.brush.fit_radius_slider()
-        self.pump.mark("scene_md", "results")
-        self.notify("Units", f"Scene is now {size:g} {units} along its longest side.")
 
     # ================================================================== worker events =========
     def _on_event(self, ev: JobEvent) -> None:
