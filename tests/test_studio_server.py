@@ -354,3 +354,19 @@ def test_latest_scene_load_wins(studio):
     studio.scenes.load_source(b)
     assert studio.wait_idle(180)
     assert studio.session.prepared.source.name == "box" and studio.session.prepared.sdf is not None
+
+
+def test_studio_is_the_hosts_interface(studio):
+    """The Robot tab sees only app/studio/host.py's StudioHost: the studio provides all of it."""
+    from app.studio.host import StudioHost
+
+    assert isinstance(studio, StudioHost)
+    assert studio.prepared_scene() is studio.session.prepared
+    assert studio.selected_run() is studio.session.selected
+    assert studio.up_axis() == studio.ui.up_dd.value and not studio.closed.is_set()
+    seen = []
+    studio.on_up_axis_changed(seen.append)
+    studio.ui.up_dd.value = "+z"
+    assert studio.sync() and seen == ["+z"]
+    studio.ui.up_dd.value = "+y"
+    assert studio.sync() and seen == ["+z", "+y"]

@@ -18,14 +18,9 @@ import os
 import sys
 
 if __name__ == "__main__":  # the child: limit its memory before the heavy imports
-    try:
-        import resource
+    from app.studio.child_limits import limit_self
 
-        _limit = int(float(os.environ.get("TSVEC_PARSE_MEMORY_MB", "3072")) * 2**20)
-        resource.setrlimit(resource.RLIMIT_AS, (_limit, _limit))
-        os.nice(5)
-    except (ImportError, ValueError, OSError):
-        pass
+    limit_self("TSVEC_PARSE_MEMORY_MB", 3072)
 
 import subprocess  # noqa: E402
 import threading  # noqa: E402

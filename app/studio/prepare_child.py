@@ -18,14 +18,9 @@ import os
 import sys
 
 if __name__ == "__main__":  # the child: limit its memory before the heavy imports
-    try:
-        import resource
+    from app.studio.child_limits import limit_self
 
-        _limit = int(float(os.environ.get("TSVEC_PREPARE_MEMORY_MB", "8192")) * 2**20)
-        resource.setrlimit(resource.RLIMIT_AS, (_limit, _limit))
-        os.nice(5)
-    except (ImportError, ValueError, OSError):
-        pass
+    limit_self("TSVEC_PREPARE_MEMORY_MB", 8192)
 
 import dataclasses  # noqa: E402
 import json  # noqa: E402
