@@ -310,6 +310,24 @@ def run_markdown(run: Any, units: str, result_id: str | None, same_scene: bool) 
     return text
 
 
+def busy_line(
+    job: tuple[int, str, str], event: Any, elapsed: float, live: Any
+) -> tuple[str, float | None]:
+    """The status line's "Working" part and the progress fraction (None: unknown) of the
+    running ``job`` ``(id, slot, title)``, from its last JobEvent (None: none yet) and, for a
+    plan, the LiveSnapshot on screen: then both lines give the same iteration and best V (the
+    worker's newest message may be one chunk ahead of what is drawn)."""
+    job_id, slot, title = job
+    msg = event.message if event is not None and event.message else title
+    if slot == "plan" and live is not None and live.job_id == job_id:
+        snap = live.snapshot
+        polish = " (polishing)" if snap.phase == "polish" else ""
+        best = f"best V = {live.best_v:.5g}"
+        msg = f"{title}: iteration {snap.iteration}/{snap.total}, {best}{polish}"
+    fraction = event.fraction if event is not None else None
+    return f"**Working:** {msg} ({elapsed:.0f} s)", fraction
+
+
 def status_markdown(
     scene_name: str | None,
     sdf_ready: bool,

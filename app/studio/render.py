@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from . import draw
+from .painting import ROI_THRESHOLD
 
 PLAN_NODES = ("/plan/particles", "/plan/best")
 CURSOR = "/paint/cursor"
@@ -34,47 +35,63 @@ def mesh(scene: Any, vertices: np.ndarray | None, faces: np.ndarray | None) -> N
     )
 
 
-def points(scene: Any, pts: np.ndarray | None, colors: np.ndarray, size: float) -> None:
+def cloud(
+    scene: Any,
+    pts: np.ndarray | None,
+    normals: np.ndarray | None,
+    colors: np.ndarray,
+    size: float,
+    surface_spacing: float,
+) -> None:
     """The cloud ``(P, 3)`` as dots of radius ~``size`` colored ``(P, 3)`` uint8 (None:
-    removed)."""
+    removed). With ``normals`` the dots are lifted by their radius, so that none is half hidden
+    in the mesh, and above the ROI patch (which sits ``RoiPatch.LIFT_SPACINGS`` spacings up)."""
     if pts is None:
         scene.remove_by_name("/scene/points")
         return
+    pts = np.asarray(pts, dtype=np.float32)
+    if normals is not None:
+        lift = max(0.002, size, 2 * draw.RoiPatch.LIFT_SPACINGS * surface_spacing)
+        pts = pts + lift * np.asarray(normals, dtype=np.float32)
     scene.add_point_cloud(
-        "/scene/points",
-        points=np.asarray(pts, dtype=np.float32),
-        colors=colors,
+        "/scene/points", points=pts, colors=colors, point_size=float(size), point_shape="circle"
+    )
+
+
+def roi_region(
+    scene: Any, roi: np.ndarray | None, picker: Any, patch: draw.RoiPatch | None
+) -> None:
+    """The painted region ``roi (P,) > ROI_THRESHOLD`` as a solid green patch: the mesh faces
+    under it (``patch``), or without one painted dots of the ``picker``'s cloud large enough to
+    overlap. ``roi`` None or nothing painted: removed."""
+    painted = None if roi is None else np.asarray(roi) > ROI_THRESHOLD
+    if painted is None or picker is None or not painted.any():
+        scene.remove_by_name("/scene/roi")
+        return
+    if patch is not None:
+        v, f = patch.geometry(roi, ROI_THRESHOLD)
+        if len(f):
+            scene.add_mesh_simple(
+                "/scene/roi",
+                vertices=v,
+                faces=f,
+                color=draw.ROI_PATCH_RGB,
+                side="double",
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            return
+    size = 0.8 * picker.surface_spacing  # dots ~1.6 spacings wide: neighbours overlap
+    pts = picker.points[painted]
+    if picker.normals is not None:
+        pts = pts + size * picker.normals[painted]
+    scene.add_point_cloud(
+        "/scene/roi",
+        points=pts.astype(np.float32),
+        colors=draw.roi_colors(np.asarray(roi)[painted]),
         point_size=float(size),
         point_shape="circle",
     )
-
-
-def roi_patch_mesh(scene: Any, vertices: np.ndarray, faces: np.ndarray) -> None:
-    """The painted region as a solid green mesh patch (``draw.RoiPatch.geometry``)."""
-    scene.add_mesh_simple(
-        "/scene/roi",
-        vertices=vertices,
-        faces=faces,
-        color=draw.ROI_PATCH_RGB,
-        side="double",
-        cast_shadow=False,
-        receive_shadow=False,
-    )
-
-
-def roi_dots(scene: Any, pts: np.ndarray, roi: np.ndarray, size: float) -> None:
-    """The painted region as dots ``(K, 3)`` large enough to overlap (no mesh to patch)."""
-    scene.add_point_cloud(
-        "/scene/roi",
-        points=np.asarray(pts, dtype=np.float32),
-        colors=draw.roi_colors(roi),
-        point_size=float(size),
-        point_shape="circle",
-    )
-
-
-def no_roi(scene: Any) -> None:
-    scene.remove_by_name("/scene/roi")
 
 
 def _path(scene: Any, name: str, positions: np.ndarray, color, thickness: float) -> None:

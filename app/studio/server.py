@@ -373,7 +373,8 @@ class Studio:
 
     # ================================================================== worker events =========
     def _on_event(self, ev: JobEvent) -> None:
-        """Worker thread: store what the job reports and signal the drawing thread."""
+        """Worker thread: store what the job reports and signal the drawing thread (which
+        also shows its notifications)."""
         s = self.session
         s.note_job(ev)
         _log_event(ev)
@@ -385,15 +386,15 @@ class Studio:
                 if ev.kind == "done":
                     self.pump.post(("scene_ready", payload.generation))
             elif ev.kind == "error":
-                self.notify("Scene", ev.message, error=True)
+                self._warn("Scene", ev.message)
         elif ev.slot == "plan":
             if ev.kind in ("done", "cancelled") and isinstance(payload, RunRecord):
                 run, select = s.add_run(payload)
                 self.pump.post(("run", run, select))
                 if run.status == "diverged":
-                    self.notify("Plan diverged", run.message, error=True)
+                    self._warn("Plan diverged", run.message)
             elif ev.kind == "error":
-                self.notify("Plan failed", ev.message, error=True)
+                self._warn("Plan failed", ev.message)
             if ev.kind in _TERMINAL:
                 s.plan_busy = self.worker.busy("plan", exclude=ev.job_id)
                 self.pump.mark("plan_state")
@@ -407,8 +408,12 @@ class Studio:
                 with s.lock:
                     s.warm_key, s.warm_seconds = payload
             elif ev.kind == "error":
-                self.notify("JIT warm-up", ev.message, error=True)
+                self._warn("JIT warm-up", ev.message)
         self.pump.post(("status", ev.job_id if ev.kind in _TERMINAL else None))
+
+    def _warn(self, title: str, body: str) -> None:
+        """An error notification for every browser, sent by the drawing thread."""
+        self.pump.post(("notify", title, body))
 
     # ================================================================== health ================
     def health_problems(self) -> list[str]:

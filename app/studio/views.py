@@ -23,7 +23,6 @@ from tsvec_core import PlanResult
 from . import draw, render
 from .catalog import UNITS
 from .jobs import RunRecord
-from .painting import ROI_THRESHOLD
 from .results import ResultStore, run_files, write_atomic
 from .session import Session
 from .tabs import ActiveTabs
@@ -183,6 +182,9 @@ class Views:
         else:
             render.cursor(client.scene, None)
 
+    def _on_notify(self, marks: set[str], title: str, body: str) -> None:
+        self.studio.notify(title, body, error=True)
+
     def _on_status(self, marks: set[str], finished: int | None) -> None:
         self._status(finished)
 
@@ -288,6 +290,7 @@ class Views:
         return run if same and self.ui.color_dd.value != "ROI" else None
 
     def _draw_points(self) -> None:
+        """The cloud (ROI or coverage colors) and the painted region."""
         s = self.session
         with s.lock:
             p, editor, picker = s.prepared, s.editor, s.picker
@@ -295,49 +298,24 @@ class Views:
             return
         scene = self.server.scene
         run = self._heat(p)
-        self._draw_roi(p, None if run is not None else editor, picker)
-        if not self.ui.show_points.value:
-            render.points(scene, None, np.zeros((0, 3), np.uint8), 0.0)
-            return
-        pts = np.asarray(p.scene.points, dtype=np.float32)
-        size = float(self.ui.point_size.value)
-        if p.scene.normals is not None:  # viser's point_size is about a dot's radius: lift
-            # dots by that much, so that none is half hidden in the mesh, and above the patch
-            sp = picker.surface_spacing if picker is not None else 0.0
-            lift = max(0.002, size, 2 * draw.RoiPatch.LIFT_SPACINGS * sp)
-            pts = pts + lift * np.asarray(p.scene.normals, dtype=np.float32)
+        roi = None if run is not None or editor is None else editor.roi  # no patch on a heat map
+        patch = self._roi_patch(p, picker) if self.ui.show_mesh.value else None
+        render.roi_region(scene, roi, picker, patch)
         if run is not None:
             mode = "difference" if "target" in self.ui.color_dd.value else "coverage"
             colors = draw.coverage_colors(run.coverage, run.target_density, mode)
         else:
             colors = draw.roi_colors(editor.roi if editor is not None else np.zeros(0))
-        render.points(scene, pts, colors, size)
-
-    def _draw_roi(self, p: Any, editor: Any, picker: Any) -> None:
-        """The painted region as a solid green patch (ROI colors only): the mesh faces under
-        it, or without a mesh (or with it hidden) painted dots large enough to overlap."""
-        scene = self.server.scene
-        painted = None if editor is None else np.asarray(editor.roi) > ROI_THRESHOLD
-        if painted is None or picker is None or not painted.any():
-            render.no_roi(scene)
-            return
-        patch = self._roi_patch(p, picker)
-        if patch is not None and self.ui.show_mesh.value:
-            v, f = patch.geometry(editor.roi, ROI_THRESHOLD)
-            if len(f):
-                render.roi_patch_mesh(scene, v, f)
-                return
-        size = 0.8 * picker.surface_spacing  # dots ~1.6 spacings wide: neighbours overlap
-        pts = picker.points[painted]
-        if picker.normals is not None:
-            pts = pts + size * picker.normals[painted]
-        render.roi_dots(scene, pts, np.asarray(editor.roi)[painted], size)
+        show = self.ui.show_points.value
+        render.cloud(scene, p.scene.points if show else None, p.scene.normals, colors,
+                     float(self.ui.point_size.value),
+                     picker.surface_spacing if picker is not None else 0.0)  # fmt: skip
 
     def _roi_patch(self, p: Any, picker: Any) -> draw.RoiPatch | None:
         """The ROI patch of the current scene, built once per scene (None without a mesh)."""
         if self._patch[0] != p.generation:
             patch = None
-            if picker.mesh is not None:
+            if picker is not None and picker.mesh is not None:
                 try:
                     patch = draw.RoiPatch(picker.mesh, picker.points, picker.surface_spacing)
                 except Exception:  # drawing aid only: the painted points still show the ROI
@@ -401,21 +379,10 @@ class Views:
         busy = None
         if cur is not None:
             ev = jobs.get(cur[1])
-            mine = ev is not None and ev.job_id == cur[0]
-            msg = ev.message if mine and ev.message else cur[2]
-            live = self._drawn_live
-            if cur[1] == "plan" and live is not None and live.job_id == cur[0]:
-                # The snapshot the live panel shows (the worker's newest message may be one
-                # chunk ahead of it): both lines give the same iteration and best V.
-                snap = live.snapshot
-                polish = " (polishing)" if snap.phase == "polish" else ""
-                msg = (
-                    f"{cur[2]}: iteration {snap.iteration}/{snap.total}, "
-                    f"best V = {live.best_v:.5g}{polish}"
-                )
-            el = ev.elapsed + time.monotonic() - seen.get(cur[1], time.monotonic()) if mine else 0.0
-            busy = f"**Working:** {msg} ({el:.0f} s)"
-            frac = ev.fraction if mine else None
+            ev = ev if ev is not None and ev.job_id == cur[0] else None
+            now = time.monotonic()
+            elapsed = 0.0 if ev is None else ev.elapsed + now - seen.get(cur[1], now)
+            busy, frac = draw.busy_line(cur, ev, elapsed, self._drawn_live)
             self.ui.job_progress.visible = True
             self.ui.job_progress.animated = frac is None
             pct = 100.0 if frac is None else float(np.clip(100 * frac, 0, 100))
