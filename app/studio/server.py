@@ -63,8 +63,8 @@ from .results import ResultStore
 from .scenes import SceneDesk
 from .session import Session
 from .tabs import ActiveTabs
-from .ui import Presets, build_ui
-from .uploads import MAX_UPLOADS_LISTED, UploadShelf
+from .ui import PRESET_LABELS, Presets, build_ui
+from .uploads import UploadShelf
 from .views import Views
 from .viser_hooks import gated_serve, install_gui_gate, limit_uploads
 from .worker import JobEvent, Worker, describe_exception
@@ -72,7 +72,6 @@ from .worker import JobEvent, Worker, describe_exception
 log = logging.getLogger("tsvec.studio")
 
 _TERMINAL = ("done", "cancelled", "error")
-__all__ = ["MAX_UPLOADS_LISTED", "Studio", "StudioOptions", "scrub_paths"]
 
 _ABS_PATH = re.compile(r"(?<![\w.:/~])~?/(?:[^\s/'\"`()]+/)+([^\s/'\"`()]*)")
 
@@ -365,8 +364,6 @@ class Studio:
     def _on_preset(self, event) -> None:
         which = self.presets.by_label(self.ui.preset.value)
         if not self.presets.apply(which):
-            from .ui import PRESET_LABELS
-
             self.notify("Preset", f"The {PRESET_LABELS[which]} values for "
                         f"{self.ui.method_dd.value} are already set.",
                         client=getattr(event, "client", None))  # fmt: skip
