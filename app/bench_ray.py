@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import math
 import os
 import signal
 import socket
@@ -247,84 +246,6 @@ class _Tracker:
 # --------------------------------------------------------------------------- driver side
 
 
-class RayProgress:
-    """Status line: runs done / running / queued, the newest event, elapsed time and ETA.
-
-    ETA = (mean measured time of the finished runs of each method — the profile's estimate before
-    one finished — summed over queued runs, plus the rest of each running run) divided by the
-    number of runs the cluster runs at once.
-    """
-
-    def __init__(self, todo: list[Key], estimate: dict[str, float], slots: int, stream) -> None:
-        self.todo = list(todo)
-        self.estimate = dict(estimate)
-        self.slots = max(int(slots), 1)
-        self.stream = stream
-        self.t0 = time.perf_counter()
-        self.finished: set[Key] = set()
-        self.failed: set[Key] = set()
-        self.measured: dict[str, list[float]] = {}
-        self.running: dict[Key, dict[str, Any]] = {}
-        self.preparing = 0
-        self._last = 0.0
-
-    def _cost(self, method: str) -> float:
-        m = self.measured.get(method)
-        return float(np.mean(m)) if m else float(self.estimate.get(method, 30.0))
-
-    def counts(self) -> tuple[int, int, int]:
-        done = len(self.finished)
-        running = len([k for k in self.running if k not in self.finished])
-        return done, running, len(self.todo) - done - running
-
-    def eta(self) -> float:
-        rest = 0.0
-        for k in self.todo:
-            if k in self.finished:
-                continue
-            r = self.running.get(k)
-            rest += max(self._cost(k[1]) - (r["elapsed"] if r else 0.0), 0.0)
-        _, running, queued = self.counts()
-        return rest / max(min(self.slots, running + queued), 1)
-
-    def set_running(self, snapshot: dict[Key, dict[str, Any]]) -> None:
-        self.running = {tuple(k): v for k, v in snapshot.items()}
-
-    def finish(self, key: Key, seconds: float, V: float, status: str) -> None:
-        self.finished.add(key)
-        if status == "failed":
-            self.failed.add(key)
-        else:
-            self.measured.setdefault(key[1], []).append(seconds)
-        self.print(f"done {key[0]} {key[1]} s{key[2]} in {seconds:.1f} s, V={V:.4g} ({status})")
-
-    def print(self, msg: str = "", force: bool = True) -> None:
-        now = time.perf_counter()
-        if not force and now - self._last < 10.0:
-            return
-        self._last = now
-        done, running, queued = self.counts()
-        fail = f" ({len(self.failed)} failed)" if self.failed else ""
-        head = f"[ray] {done}/{len(self.todo)} done{fail}, {running} running, {queued} queued"
-        if self.preparing:
-            head += f", {self.preparing} scenes to prepare"
-        if not msg:
-            cur = [
-                f"{k[0]} {k[1]} s{k[2]} {v['it']}/{v['total'] or '?'}"
-                for k, v in sorted(self.running.items())
-                if k not in self.finished
-            ]
-            msg = "running " + ", ".join(cur[:4]) + (" …" if len(cur) > 4 else "") if cur else ""
-        el = _fmt(now - self.t0)
-        msg = f": {msg}" if msg else ""
-        self.stream.write(f"{head}{msg} | elapsed {el}, ETA {_fmt(self.eta())}\n")
-        self.stream.flush()
-
-
-def _fmt(s: float) -> str:
-    return bench.format_seconds(s) if math.isfinite(s) else "?"
-
-
 def failed_record(key: Key, cfg, error: str, scene_info: dict[str, Any] | None) -> dict[str, Any]:
     """Run record of a run that failed twice (or whose scene failed): NaN energies, the error."""
     scene, method, seed = key
@@ -404,16 +325,7 @@ def run_on_ray(
         previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         res = ray.cluster_resources()
-        if gpus_per_run is None:
-            gpus_per_run = 1.0 if res.get("GPU", 0) > 0 else 0.0
-        slots = int(res.get("CPU", 1) // cpus_per_run)
-        if gpus_per_run > 0:
-            slots = min(slots, int(res.get("GPU", 0) // gpus_per_run))
-        if slots < 1:
-            raise TsvecInputError(
-                f"the Ray cluster has {res.get('CPU', 0):g} CPUs and {res.get('GPU', 0):g} GPUs: "
-                f"not enough for one run ({cpus_per_run:g} CPUs, {gpus_per_run:g} GPUs)"
-            )
+        gpus_per_run, slots = _slots(res, cpus_per_run, gpus_per_run)
         where = address or f"local Ray, {res.get('CPU', 0):g} CPUs"
         stream.write(
             f"[ray] {len(todo)} runs on {where} ({cpus_per_run:g} CPU, {gpus_per_run:g} GPU per "
@@ -443,7 +355,7 @@ def run_on_ray(
         for k in sorted(todo, key=lambda k: -float(profile.estimate_s.get(k[1], 30.0))):
             pending[run_remote.remote(prep_refs[k[0]], k, configs[k], tracker, jax_cache)] = k
 
-        progress = RayProgress(todo, profile.estimate_s, slots, stream)
+        progress = bench.RayProgress(todo, profile.estimate_s, slots, stream)
         scene_info: dict[str, dict[str, Any]] = {}
         while pending or info_refs:
             refs = list(info_refs) + list(pending)
@@ -452,40 +364,16 @@ def run_on_ray(
             for ref in ready:
                 if ref in info_refs:
                     scene = info_refs.pop(ref)
-                    try:
-                        info = ray.get(ref)
-                    except ray.exceptions.RayError as e:
-                        # The dependent runs fail with the same error and are recorded below.
-                        progress.print(f"scene {scene}: preparation failed: {_short(e)}")
-                        continue
-                    if "input_error" in info:
+                    info = _scene_ready(ray, ref, scene, out, progress)
+                    if info is not None and "input_error" in info:
                         for r in list(pending) + list(info_refs):
                             ray.cancel(r, force=True)
                         raise TsvecInputError(info["input_error"])
-                    scene_info[scene] = info
-                    np.savez_compressed(
-                        out / "scenes" / f"{scene_label(scene)}.npz", **info["cloud"]
-                    )
-                    progress.print(f"{info['line']} on {info['where']}")
+                    if info is not None:
+                        scene_info[scene] = info
                     continue
                 key = pending.pop(ref)
-                try:
-                    run = ray.get(ref)
-                except ray.exceptions.RayError as e:
-                    rec = failed_record(key, configs[key], _short(e), scene_info.get(key[0]))
-                    try:
-                        state = ray.get(tracker.snapshot.remote(), timeout=10.0).get(key, {})
-                    except ray.exceptions.RayError:
-                        state = {}
-                    # 0: it never started (its scene's preparation failed).
-                    rec["attempts"] = int(state.get("attempts", 0))
-                    rec["worker"] = state.get("where", "")
-                    bench.write_run(out, bench.RunOutput(key, rec, {}, None))
-                    progress.finish(key, 0.0, float("nan"), "failed")
-                    progress.print(f"{key[0]} {key[1]} s{key[2]} failed: {rec['error']}")
-                    continue
-                bench.write_run(out, run)
-                progress.finish(key, run.record["time_s"], run.record["V"], run.record["status"])
+                _run_ready(ray, ref, key, configs[key], scene_info, tracker, out, progress)
             try:
                 progress.set_running(ray.get(tracker.snapshot.remote(), timeout=10.0))
             except ray.exceptions.RayError:
@@ -496,6 +384,60 @@ def run_on_ray(
             ray.shutdown()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _slots(res: dict[str, float], cpus_per_run: float, gpus_per_run: float | None):
+    """(GPUs per run, runs at once) on a cluster with resources ``res``; GPUs per run default
+    to 1 when the cluster has GPUs."""
+    from tsvec_core import TsvecInputError
+
+    if gpus_per_run is None:
+        gpus_per_run = 1.0 if res.get("GPU", 0) > 0 else 0.0
+    slots = int(res.get("CPU", 1) // cpus_per_run)
+    if gpus_per_run > 0:
+        slots = min(slots, int(res.get("GPU", 0) // gpus_per_run))
+    if slots < 1:
+        raise TsvecInputError(
+            f"the Ray cluster has {res.get('CPU', 0):g} CPUs and {res.get('GPU', 0):g} GPUs: "
+            f"not enough for one run ({cpus_per_run:g} CPUs, {gpus_per_run:g} GPUs)"
+        )
+    return gpus_per_run, slots
+
+
+def _scene_ready(ray, ref, scene: str, out: Path, progress) -> dict[str, Any] | None:
+    """A scene's preparation finished: its info (the cloud written to ``scenes/``), or None
+    when the task failed (its runs then fail with the same error and are recorded)."""
+    try:
+        info = ray.get(ref)
+    except ray.exceptions.RayError as e:
+        progress.print(f"scene {scene}: preparation failed: {_short(e)}")
+        return None
+    if "input_error" in info:
+        return info
+    np.savez_compressed(out / "scenes" / f"{scene_label(scene)}.npz", **info["cloud"])
+    progress.print(f"{info['line']} on {info['where']}")
+    return info
+
+
+def _run_ready(ray, ref, key: Key, cfg, scene_info, tracker, out: Path, progress) -> None:
+    """A run's task finished: write its files, or a ``failed`` record after Ray's retries."""
+    try:
+        run = ray.get(ref)
+    except ray.exceptions.RayError as e:
+        rec = failed_record(key, cfg, _short(e), scene_info.get(key[0]))
+        try:
+            state = ray.get(tracker.snapshot.remote(), timeout=10.0).get(key, {})
+        except ray.exceptions.RayError:
+            state = {}
+        # 0: it never started (its scene's preparation failed).
+        rec["attempts"] = int(state.get("attempts", 0))
+        rec["worker"] = state.get("where", "")
+        bench.write_run(out, bench.RunOutput(key, rec, {}, None))
+        progress.finish(key, 0.0, float("nan"), "failed")
+        progress.print(f"{key[0]} {key[1]} s{key[2]} failed: {rec['error']}")
+        return
+    bench.write_run(out, run)
+    progress.finish(key, run.record["time_s"], run.record["V"], run.record["status"])
 
 
 def _exit_on_sigterm(signum, frame) -> None:

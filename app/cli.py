@@ -111,19 +111,22 @@ def plan_overrides(args: argparse.Namespace) -> dict:
 
 
 def plan_parser() -> argparse.ArgumentParser:
-    from tsvec_core import METHODS, VARIANTS, PlanConfig, Weights
-
-    from . import defaults
-    from .scenes import data_dir_help
-
-    base = PlanConfig()
-    w = Weights()
     p = OneLineParser(
         prog="tsvec plan",
         description="Plan an ergodic coverage trajectory over a surface's painted region.",
         epilog=_preset_table(),
         formatter_class=lambda prog: _RawEpilogFormatter(prog, max_help_position=32),
     )
+    _add_scene_options(p)
+    _add_method_options(p)
+    _add_stein_options(p)
+    _add_run_options(p)
+    return p
+
+
+def _add_scene_options(p: argparse.ArgumentParser) -> None:
+    from .scenes import data_dir_help
+
     p.add_argument(
         "--scene",
         required=True,
@@ -147,6 +150,15 @@ def plan_parser() -> argparse.ArgumentParser:
         choices=("m", "mm", "unitless"),
         help="units of the file (default: the file's or built-in mesh's, else unitless)",
     )
+
+
+def _add_method_options(p: argparse.ArgumentParser) -> None:
+    """The method, its preset and the settings every method has (from the registry)."""
+    from tsvec_core import METHODS, PlanConfig
+
+    from . import defaults
+
+    base = PlanConfig()
     p.add_argument(
         "--method", default=defaults.METHOD, choices=tuple(METHODS), help="planner (listed below)"
     )
@@ -170,6 +182,13 @@ def plan_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--steps", type=int, help="waypoints T (default: the preset's)")
     p.add_argument("--seed", type=int, default=base.seed, help="seed of the initial noise")
+
+
+def _add_stein_options(p: argparse.ArgumentParser) -> None:
+    """Settings of the Stein methods (tsvec, se) and of TSVEC's update rule."""
+    from tsvec_core import VARIANTS, PlanConfig
+
+    base = PlanConfig()
     p.add_argument("--step-size", type=float, help="tsvec/se step size (default: the preset's)")
     p.add_argument(
         "--kernel-length", type=float, help="Stein kernel length l (default: the preset's)"
@@ -222,6 +241,14 @@ def plan_parser() -> argparse.ArgumentParser:
         type=float,
         help="relative tolerance of --stop-window (default: the variant's)",
     )
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    from tsvec_core import Weights
+
+    from . import defaults
+
+    w = Weights()
     p.add_argument(
         "--time-limit",
         type=float,
@@ -240,7 +267,6 @@ def plan_parser() -> argparse.ArgumentParser:
         f"cache is its jax/ folder [env TSVEC_CACHE_DIR] (default: {defaults.cache_dir()})",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    return p
 
 
 class _RawEpilogFormatter(DefaultsHelpFormatter):

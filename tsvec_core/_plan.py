@@ -1,6 +1,9 @@
 """One entry point for every method: ``plan(problem, method, config, on_progress)``.
 
-The optimisation runs as a Python loop over jitted chunks of iterations. The chunk length is a
+The method is looked up in the registry (:data:`tsvec_core.METHODS`, ``_optimizers/_registry``):
+its spec turns the config into parameters, builds the state and runs the chunks; this module
+never branches on a method's name. The optimisation runs as a Python loop over jitted chunks
+of iterations (IPOPT: its own host loop, :func:`_plan_host`). The chunk length is a
 traced value, so the loop adapts it (after timing one chunk) to report roughly every
 ``config.report_every`` seconds without recompiling. After each chunk ``on_progress`` receives a
 :class:`Snapshot` of immutable numpy arrays; returning ``False`` cancels the run at that point.
@@ -295,76 +298,77 @@ def plan(
 
 def _plan_chunked(problem, spec: Method, config, X0, on_progress, units) -> PlanResult:
     """The loop over jitted chunks (every method with ``Method.chunk``)."""
-    m = config.method
     params = spec.params(config)
     state = spec.init(problem, params, jnp.asarray(X0))
     t0 = time.perf_counter()
     hist: list[np.ndarray] = []
     times: list[float] = []
-    n_chunk, status, message = 1, "max_iters", ""
-    n_calls = 0
+    n_chunk, n_calls, status, message = 1, 0, "max_iters", ""
     while len(hist) < config.iters:
         n = min(n_chunk, config.iters - len(hist), _common.MAX_CHUNK)
         tc = time.perf_counter()
         state, trace = spec.chunk(problem, params, state, jnp.int32(n))
-        taken, diverged = int(trace.steps), bool(trace.diverged)
-        dt = time.perf_counter() - tc
+        taken = int(trace.steps)
         n_calls += 1
-        if n_calls >= 2 and taken > 0:  # the first call includes compilation
-            per_iter = dt / taken
-            n_chunk = int(np.clip(config.report_every / max(per_iter, 1e-6), 1, _common.MAX_CHUNK))
-        elif n_calls == 1:
-            n_chunk = 1
+        n_chunk = _next_chunk_length(config, n_chunk, n_calls, time.perf_counter() - tc, taken)
         now = time.perf_counter() - t0
-        h = np.asarray(trace.V)[:taken]
-        if len(h):
-            start = times[-1] if times else 0.0
-            times.extend(np.linspace(start, now, len(h) + 1)[1:].tolist())
-            hist.extend(list(h))
+        _extend_history(hist, times, np.asarray(trace.V)[:taken], now)
         # The chunk keeps the last finite state itself; here it is only reported.
-        if diverged:
-            status = "diverged"
-            message = (
-                f"{m}: the energy became non-finite at iteration {len(hist) + 1}; "
-                "stopped and kept the best finite iterate (try a smaller step or other weights)"
-            )
+        status, message, go_on = _after_chunk(
+            problem, spec, config, state, trace, now, hist, on_progress
+        )
+        if not go_on:
             break
-        stopped = bool(np.all(np.asarray(state.done)))
-        if stopped:
-            status = "converged"
-        if on_progress is not None:
-            snap = _snapshot(problem, spec, state, config, now, hist)
-            if on_progress(snap) is False:
-                if not stopped:
-                    status, message = "cancelled", f"{m}: cancelled at iteration {len(hist)}"
-                break
-        if stopped:
-            break
-        if config.time_limit is not None and now > config.time_limit:
-            status, message = "time_limit", f"{m}: stopped at the time limit {config.time_limit} s"
-            break
-        if taken == 0:
-            break
-    iters = int(state.iterations)
     if status == "converged" and spec.stein:
         message = (
-            f"{m}: converged after {iters} iterations (best V improved by less than "
-            f"{config.stop_tol:g} over {config.stop_window} iterations"
+            f"{config.method}: converged after {int(state.iterations)} iterations (best V "
+            f"improved by less than {config.stop_tol:g} over {config.stop_window} iterations"
             + (", after the polish phase" if spec.phase(state) == "polish" else "")
             + ")"
         )
-    return _result(
-        problem,
-        config,
-        X0,
-        state,
-        hist,
-        times,
-        status,
-        message,
-        time.perf_counter() - t0,
-        units,
-    )
+    wall = time.perf_counter() - t0
+    return _result(problem, config, X0, state, hist, times, status, message, wall, units)
+
+
+def _next_chunk_length(config, n_chunk: int, n_calls: int, dt: float, taken: int) -> int:
+    """Iterations of the next chunk: ~``report_every`` seconds at the measured pace (the first
+    call includes compilation, so the second is one iteration too)."""
+    if n_calls >= 2 and taken > 0:
+        per_iter = dt / taken
+        return int(np.clip(config.report_every / max(per_iter, 1e-6), 1, _common.MAX_CHUNK))
+    return 1 if n_calls == 1 else n_chunk
+
+
+def _extend_history(hist: list, times: list, h: np.ndarray, now: float) -> None:
+    """Append a chunk's V rows; their times are spread evenly over the chunk's duration."""
+    if len(h):
+        start = times[-1] if times else 0.0
+        times.extend(np.linspace(start, now, len(h) + 1)[1:].tolist())
+        hist.extend(list(h))
+
+
+def _after_chunk(problem, spec, config, state, trace, now, hist, on_progress):
+    """(status, message, go on?) after a chunk: divergence, stopping rule, progress report and
+    cancel, time limit, no progress; ``max_iters`` while the run goes on."""
+    m = config.method
+    if bool(trace.diverged):
+        message = (
+            f"{m}: the energy became non-finite at iteration {len(hist) + 1}; "
+            "stopped and kept the best finite iterate (try a smaller step or other weights)"
+        )
+        return "diverged", message, False
+    stopped = bool(np.all(np.asarray(state.done)))
+    status = "converged" if stopped else "max_iters"
+    if on_progress is not None:
+        if on_progress(_snapshot(problem, spec, state, config, now, hist)) is False:
+            if stopped:
+                return status, "", False
+            return "cancelled", f"{m}: cancelled at iteration {len(hist)}", False
+    if stopped:
+        return status, "", False
+    if config.time_limit is not None and now > config.time_limit:
+        return "time_limit", f"{m}: stopped at the time limit {config.time_limit} s", False
+    return status, "", int(trace.steps) > 0
 
 
 def _best_history(hist: list[np.ndarray], V0: np.ndarray | None = None) -> np.ndarray:

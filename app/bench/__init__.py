@@ -62,6 +62,7 @@ from ._profiles import PROFILES as PROFILES
 from ._profiles import Profile as Profile
 from ._profiles import run_config as run_config
 from ._progress import Progress as Progress
+from ._progress import RayProgress as RayProgress
 from ._progress import format_seconds as format_seconds
 from ._report import aggregate as aggregate
 from ._report import coverage_markdown as coverage_markdown

@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Any
 
-from tsvec_core import METHODS, method_spec
+from tsvec_core import method_spec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,7 +37,8 @@ class BenchEntry:
         return f"{base} ({self.note})" if self.note else base
 
 
-#: Table I order: the single-trajectory group, then the particle group.
+#: Table I order: the single-trajectory group, then the particle group. (A core method missing
+#: from tsvec_core.METHODS fails here, at import, through the labels.)
 ENTRIES: tuple[BenchEntry, ...] = (
     BenchEntry("lbfgs", "#8c564b"),
     BenchEntry("ipopt", "#9467bd"),
@@ -47,7 +48,6 @@ ENTRIES: tuple[BenchEntry, ...] = (
     BenchEntry("tsvec-paper", "#e377c2", "tsvec", {"variant": "paper"}, "paper update"),
     BenchEntry("tsvec", "#d62728"),
 )
-assert all(e.core in METHODS for e in ENTRIES)
 ENTRY: Mapping[str, BenchEntry] = MappingProxyType({e.name: e for e in ENTRIES})
 METHOD_ORDER = tuple(ENTRY)
 METHOD_LABEL: Mapping[str, str] = MappingProxyType({e.name: e.label for e in ENTRIES})

@@ -1,4 +1,5 @@
-"""Pieces shared by the optimisers: batched linearisation and energies with bounded memory."""
+"""Pieces shared by the optimisers: batched linearisation and energies with bounded memory, the
+state protocol every method's state follows and the chunk loop of the jitted methods."""
 
 from __future__ import annotations
 

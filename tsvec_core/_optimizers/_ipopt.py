@@ -136,6 +136,66 @@ def ipopt_solve(
     )
 
 
+class _Nlp:
+    """cyipopt's problem object: V, its gradient and Hessian on ξ (6T,), and the bookkeeping
+    of the intermediate callback (history, best evaluated point, progress reports)."""
+
+    def __init__(self, f, g, h, poses, z0: np.ndarray, on_iterate) -> None:
+        self._f, self._g, self._h, self._poses, self._on_iterate = f, g, h, poses, on_iterate
+        self.rows, self.cols = np.tril_indices(z0.size)
+        self.history_v: list[float] = []
+        self.history_t: list[float] = []
+        self.t0 = time.perf_counter()
+        self.best = {"z": z0.copy(), "V": float(f(jnp.asarray(z0, jnp.float32)))}
+        # IPOPT < 3.14 (Debian's 3.11) cannot report the current iterate from the intermediate
+        # callback; the accepted iterate is the most recent point whose objective was evaluated
+        # with the reported value, so remember the last few evaluations.
+        self._recent: deque[tuple[float, np.ndarray]] = deque(maxlen=16)
+
+    def _current_iterate(self, obj_value: float) -> np.ndarray | None:
+        if not self._recent:
+            return None
+        return min(self._recent, key=lambda e: abs(e[0] - obj_value))[1]
+
+    def objective(self, z):
+        v = float(self._f(jnp.asarray(z, jnp.float32)))
+        self._recent.append((v, np.array(z, copy=True)))
+        return v
+
+    def gradient(self, z):
+        return np.asarray(self._g(jnp.asarray(z, jnp.float32)), np.float64)
+
+    def constraints(self, z):
+        return np.zeros(0)
+
+    def jacobian(self, z):
+        return np.zeros(0)
+
+    def hessianstructure(self):
+        return self.rows, self.cols
+
+    def hessian(self, z, lagrange, obj_factor):
+        H = np.asarray(self._h(jnp.asarray(z, jnp.float32)), np.float64)
+        return obj_factor * H[self.rows, self.cols]
+
+    def intermediate(self, alg_mod, iter_count, obj_value, *args):
+        self.history_v.append(float(obj_value))
+        self.history_t.append(time.perf_counter() - self.t0)
+        z = self._current_iterate(float(obj_value))
+        best = self.best
+        if z is not None and np.isfinite(obj_value) and obj_value <= best["V"]:
+            best["z"], best["V"] = np.array(z, copy=True), float(obj_value)
+        if self._on_iterate is not None and z is not None:
+            keep = self._on_iterate(
+                int(iter_count),
+                np.asarray(self._poses(jnp.asarray(z, jnp.float32))),
+                float(obj_value),
+            )
+            if keep is False:
+                return False
+        return True
+
+
 def _run(
     problem: Problem,
     X0: np.ndarray,
@@ -167,67 +227,11 @@ def _run(
     def fun(z):
         return _energy.energy(problem, to_poses(z))
 
-    f_jit = jax.jit(fun)
-    g_jit = jax.jit(jax.grad(fun))
     h_jit = jax.jit(jax.hessian(fun)) if hessian == "exact" else None
     poses_jit = jax.jit(to_poses)
     z0 = np.asarray(jaxlie.SE3(jnp.asarray(X0)).log(), np.float64).reshape(-1)
-    n = z0.size
-    rows, cols = np.tril_indices(n)
-    history_v: list[float] = []
-    history_t: list[float] = []
-    t0 = time.perf_counter()
-    best = {"z": z0.copy(), "V": float(f_jit(jnp.asarray(z0, jnp.float32)))}
-
-    # IPOPT < 3.14 (Debian's 3.11) cannot report the current iterate from the intermediate
-    # callback; the accepted iterate is the most recent point whose objective was evaluated with
-    # the reported value, so remember the last few evaluations.
-    recent: deque[tuple[float, np.ndarray]] = deque(maxlen=16)
-
-    def current_iterate(obj_value: float) -> np.ndarray | None:
-        if not recent:
-            return None
-        return min(recent, key=lambda e: abs(e[0] - obj_value))[1]
-
-    class _Nlp:
-        def objective(self, z):
-            v = float(f_jit(jnp.asarray(z, jnp.float32)))
-            recent.append((v, np.array(z, copy=True)))
-            return v
-
-        def gradient(self, z):
-            return np.asarray(g_jit(jnp.asarray(z, jnp.float32)), np.float64)
-
-        def constraints(self, z):
-            return np.zeros(0)
-
-        def jacobian(self, z):
-            return np.zeros(0)
-
-        def hessianstructure(self):
-            return rows, cols
-
-        def hessian(self, z, lagrange, obj_factor):
-            H = np.asarray(h_jit(jnp.asarray(z, jnp.float32)), np.float64)
-            return obj_factor * H[rows, cols]
-
-        def intermediate(self, alg_mod, iter_count, obj_value, *args):
-            history_v.append(float(obj_value))
-            history_t.append(time.perf_counter() - t0)
-            z = current_iterate(float(obj_value))
-            if z is not None and np.isfinite(obj_value) and obj_value <= best["V"]:
-                best["z"], best["V"] = np.array(z, copy=True), float(obj_value)
-            if on_iterate is not None and z is not None:
-                keep = on_iterate(
-                    int(iter_count),
-                    np.asarray(poses_jit(jnp.asarray(z, jnp.float32))),
-                    float(obj_value),
-                )
-                if keep is False:
-                    return False
-            return True
-
-    nlp = cyipopt.Problem(n=n, m=0, problem_obj=_Nlp(), lb=None, ub=None, cl=[], cu=[])
+    obj = _Nlp(jax.jit(fun), jax.jit(jax.grad(fun)), h_jit, poses_jit, z0, on_iterate)
+    nlp = cyipopt.Problem(n=z0.size, m=0, problem_obj=obj, lb=None, ub=None, cl=[], cu=[])
     nlp.add_option("max_iter", int(max_iter))
     nlp.add_option("max_cpu_time", float(time_limit))
     nlp.add_option("tol", float(tol))
@@ -237,8 +241,8 @@ def _run(
         nlp.add_option("hessian_approximation", "limited-memory")
     z, info = nlp.solve(z0)
     if not np.all(np.isfinite(z)) or not np.isfinite(info.get("obj_val", np.nan)):
-        z = best["z"]
-    elif float(info["obj_val"]) > best["V"]:
-        z = best["z"]
+        z = obj.best["z"]
+    elif float(info["obj_val"]) > obj.best["V"]:
+        z = obj.best["z"]
     X = np.asarray(poses_jit(jnp.asarray(z, jnp.float32)))
-    return X, history_v, history_t, len(history_v)
+    return X, obj.history_v, obj.history_t, len(obj.history_v)

@@ -189,7 +189,7 @@ _SPECS = (
     Method(
         name="ipopt",
         label="IPOPT",
-        summary="interior point (cyipopt) on Lie-algebra coordinates, a host loop (one trajectory)",
+        summary="interior point (cyipopt) on Lie-algebra coordinates, host loop (one trajectory)",
         particles=False,
         stein=False,
         preconditioned=False,
