@@ -92,9 +92,8 @@ class Planner:
                 "is kept as a (cancelled) run.",
             )
         queued = self._worker.busy("scene")
-        self._session.plan_busy = True
-        self._pump.mark("plan_state")
         jid = self._worker.submit("plan", f"Plan ({req.method})", job, preempts=("warmup",))
+        self._pump.mark("plan_state")  # the Cancel button
         if queued:
             self._pump.post(("text", self._ui.live_md,
                             "_Queued: starts when the scene's SDF is ready._"))  # fmt: skip

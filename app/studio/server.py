@@ -393,7 +393,8 @@ class Studio:
             elif ev.kind == "error":
                 self._warn("Plan failed", ev.message)
             if ev.kind in _TERMINAL:
-                s.plan_busy = self.worker.busy("plan", exclude=ev.job_id)
+                with s.lock:
+                    s.plan_ended = ev.job_id
                 self.pump.mark("plan_state")
                 if ev.kind == "cancelled" and payload is None:
                     self.pump.post(("text", self.ui.live_md, "_Cancelled._"))

@@ -59,7 +59,7 @@ class Session:
         self.job_seen: dict[str, float] = {}  # slot -> when that event arrived
         self.warm_key: tuple | None = None
         self.warm_seconds: float | None = None
-        self.plan_busy = False  # a plan runs or waits (the Cancel button)
+        self.plan_ended: int | None = None  # the last plan job that reported its end
         self.scene_ready = threading.Event()  # the current scene has its SDF and is drawn
         self.cursor: tuple[np.ndarray, float] | None = None  # the brush's last spot, radius
         self._meta: dict[int, RunMeta] = {}

@@ -60,33 +60,29 @@ class Views:
 
     # ================================================================== dispatch ==============
     def handle(self, marks: set[str], items: list[Any]) -> None:
-        """One pass: the items in order (each may mark more views), then the marked views."""
+        """One pass: the items in order (each may mark more views), then the marked views.
+        A step that fails is logged and skipped; the others still run."""
         marks = set(marks)
         for item in items:
             kind, *args = item
-            getattr(self, f"_on_{kind}")(marks, *args)
-        if "up" in marks:
-            self._apply_up()
-        if "plan_state" in marks:
-            self.ui.cancel_btn.disabled = not self.session.plan_busy
-        if "clear_plan" in marks:
-            render.clear_plan(self.server.scene)
-        if "geometry" in marks:
-            self._draw_mesh()
-        if "roi" in marks:
-            self._roi_md()
-        if "cursor" in marks:
-            self._draw_cursor()
-        if "results" in marks:
-            self._draw_results()  # draws the points too
-        elif marks & {"geometry", "roi"}:
-            self._draw_points()
-        if "scene_md" in marks:
-            self.ui.scene_md.content = draw.scene_markdown(self.session.prepared)
-        if "live" in marks:
-            self.redraw_live(force=True)
-        if "status" in marks:
-            self._status()
+            _guarded(f"item {kind}", getattr(self, f"_on_{kind}"), marks, *args)
+        points = "results" not in marks and bool(marks & {"geometry", "roi"})
+        steps = (
+            ("up", self._apply_up),
+            ("plan_state", self._cancel_state),
+            ("clear_plan", lambda: render.clear_plan(self.server.scene)),
+            ("geometry", self._draw_mesh),
+            ("roi", self._roi_md),
+            ("cursor", self._draw_cursor),
+            ("results", self._draw_results),  # draws the points too
+            ("points", self._draw_points),
+            ("scene_md", self._scene_md),
+            ("live", lambda: self.redraw_live(force=True)),
+            ("status", self._status),
+        )
+        for name, step in steps:
+            if name in marks or (name == "points" and points):
+                _guarded(name, step)
 
     def tick(self) -> None:
         """Periodic: the newest live snapshot, the heartbeat, stalled uploads, the status."""
@@ -100,6 +96,9 @@ class Views:
         self.studio.drop_stalled_uploads()
         if self.worker.current() is not None and now - self._last_status > 1.0:
             self._status()
+
+    def _scene_md(self) -> None:
+        self.ui.scene_md.content = draw.scene_markdown(self.session.prepared)
 
     # ================================================================== items =================
     def _on_text(self, marks: set[str], handle: Any, text: str) -> None:
@@ -368,6 +367,14 @@ class Views:
             show_frames=bool(self.ui.show_frames.value),
         )
 
+    def _cancel_state(self) -> None:
+        """Cancel is enabled while a plan runs or waits: asked of the worker each time (not a
+        flag that two threads write), less the plan whose end was just reported (the worker
+        still lists it as running while it reports)."""
+        busy = self.worker.busy("plan", exclude=self.session.plan_ended)
+        if self.ui.cancel_btn.disabled == busy:
+            self.ui.cancel_btn.disabled = not busy
+
     def _status(self, finished: int | None = None) -> None:
         """The status line and the job progress bar (``finished``: that job just ended)."""
         s = self.session
@@ -390,9 +397,18 @@ class Views:
         else:
             self.ui.job_progress.visible = False
         self._last_status = time.monotonic()
+        self._cancel_state()
         self.ui.status.content = draw.status_markdown(
             None if p is None else str(p.scene.name),
             p is not None and p.sdf is not None,
             s.warm_seconds,
             busy,
         )
+
+
+def _guarded(what: str, fn: Any, *args: Any) -> None:
+    """``fn(*args)``; an exception is logged (the drawing thread goes on)."""
+    try:
+        fn(*args)
+    except Exception:
+        log.exception("drawing: %s failed (continuing)", what)
