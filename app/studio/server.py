@@ -113,25 +113,7 @@ class Studio:
         self.run_selected_callbacks: list[Callable[[RunRecord | None], None]] = []
         self.up_axis_callbacks: list[Callable[[str], None]] = []
         self.worker = Worker(self._on_event)
-        # Access control sits in front of viser's HTTP/websocket handshake (see viser_hooks).
-        self._gate = HttpGate(
-            AccessPolicy.create(options.host, options.port, options.token, options.allow_origins),
-            port=lambda: self.port,
-            problems=self.health_problems,
-            worker=self.worker,
-            health_timeout_s=options.health_timeout_s,
-        )
-        with gated_serve(self._gate) as installed:
-            self.server = viser.ViserServer(
-                host=options.host, port=options.port, label=options.label, verbose=False
-            )
-        if not installed:
-            self.server.stop()
-            self.worker.shutdown()
-            raise RuntimeError(
-                "the installed viser does not start its server through websockets' serve(): "
-                "the studio's access control could not be installed"
-            )
+        self._start_server()
         self._gate.access = self._gate.access.with_port(self.port)
         self.server.gui.configure_theme(control_width="large", dark_mode=False)
         add_robot_tab = _robot_tab_factory()
@@ -168,20 +150,49 @@ class Studio:
             )
             or _warn_upload_cap()
         )
-        self._robot_tab = None
-        if add_robot_tab is not None:  # after the panel: the tab may ask the studio anything
-            with self.ui.extra_tab as tab:
-                try:
-                    self._robot_tab = add_robot_tab(tab, self)
-                except Exception as e:
-                    log.error("robot tab failed:\n%s", traceback.format_exc())
-                    why = scrub_paths(describe_exception(e))
-                    self.server.gui.add_markdown(f"Robot tab unavailable: {why}")
+        self._robot_tab = self._add_plugin_tab(add_robot_tab)
         self.uploads.restore()
         self.planner.restore_results()
         self.pump.start()
+        self._open_first_scene()
+
+    def _start_server(self) -> None:
+        """The viser server, with the access gate in front of its handshake (viser_hooks)."""
+        o = self.options
+        self._gate = HttpGate(
+            AccessPolicy.create(o.host, o.port, o.token, o.allow_origins),
+            port=lambda: self.port,
+            problems=self.health_problems,
+            worker=self.worker,
+            health_timeout_s=o.health_timeout_s,
+        )
+        with gated_serve(self._gate) as installed:
+            self.server = viser.ViserServer(host=o.host, port=o.port, label=o.label, verbose=False)
+        if not installed:
+            self.server.stop()
+            self.worker.shutdown()
+            raise RuntimeError(
+                "the installed viser does not start its server through websockets' serve(): "
+                "the studio's access control could not be installed"
+            )
+
+    def _add_plugin_tab(self, add_tab: Callable | None) -> Any:
+        """Fill the extra tab once the panel is built (the tab may ask the studio anything);
+        a failure shows in the tab, the studio runs on."""
+        if add_tab is None:
+            return None
+        with self.ui.extra_tab as tab:
+            try:
+                return add_tab(tab, self)
+            except Exception as e:
+                log.error("robot tab failed:\n%s", traceback.format_exc())
+                why = scrub_paths(describe_exception(e))
+                self.server.gui.add_markdown(f"Robot tab unavailable: {why}")
+                return None
+
+    def _open_first_scene(self) -> None:
         self.scenes.refresh_sources()
-        first = initial_source(self.scenes.all_sources(), options.initial_scene)
+        first = initial_source(self.scenes.all_sources(), self.options.initial_scene)
         if first is not None:
             self.scenes.load_source(first)
         elif not self.scenes.all_sources():

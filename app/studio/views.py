@@ -168,6 +168,8 @@ class Views:
             self._run_list(select_run=runs[-1])
 
     def _on_connect(self, marks: set[str], client: Any) -> None:
+        if client.client_id not in self.server.get_clients():
+            return  # it left before this pass
         try:
             self.studio.place_camera(client)
         except Exception:
