@@ -80,7 +80,7 @@ def test_gradient_and_gn_blocks_match_dense(problem):
     np.testing.assert_allclose(_energy.gradient(lin).reshape(-1), J.T @ r, rtol=1e-4, atol=1e-4)
     from tsvec_core._linalg import band_to_dense
 
-    U = _energy.lowrank_factor(lin).reshape(problem.n_modes, -1)
+    U = np.moveaxis(np.asarray(_energy.lowrank_factor(lin)), -1, 0).reshape(problem.n_modes, -1)
     H = band_to_dense(_energy.gn_band(lin)) + U.T @ U
     np.testing.assert_allclose(H, J.T @ J, rtol=1e-4, atol=1e-3)
     # V is half the squared residual.

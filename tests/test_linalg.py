@@ -40,10 +40,10 @@ def test_band_roundtrip_and_matvec(T):
 def test_structured_solve_equals_dense(T, r):
     band, A = _random_band(T, T)
     rng = np.random.default_rng(T + r)
-    U = rng.normal(size=(r, T, 6)).astype(np.float32)
+    U = rng.normal(size=(T, 6, r)).astype(np.float32)  # r columns of length 6T
     b = rng.normal(size=(T, 6)).astype(np.float32)
-    Ud = U.reshape(r, -1).astype(np.float64)
-    x_dense = np.linalg.solve(A + Ud.T @ Ud, b.reshape(-1).astype(np.float64))
+    Ud = U.reshape(-1, r).astype(np.float64)
+    x_dense = np.linalg.solve(A + Ud @ Ud.T, b.reshape(-1).astype(np.float64))
     x = jax.jit(_linalg.solve_banded_lowrank)(band, jnp.asarray(U), jnp.asarray(b))
     rel = np.linalg.norm(np.asarray(x).reshape(-1) - x_dense) / np.linalg.norm(x_dense)
     assert rel < 2e-3, rel

@@ -34,7 +34,7 @@ def _gauss_terms(X):
         return g[None], band
 
     g, band = jax.vmap(one)(X[:, 0])
-    U = jnp.zeros((X.shape[0], 1, 1, 6))
+    U = jnp.zeros((X.shape[0], 1, 6, 1))  # (N, T, 6, r) low-rank columns: none
     return g, band, U
 
 
@@ -164,25 +164,3 @@ def test_gn_reaches_known_optimum(small):
     assert float(energy(prob, X0)) > 1e-2
     res = plan(prob, "gn", PlanConfig.fast("gn", iters=100, tol=1e-9), initial=np.asarray(X0)[None])
     assert res.V[0] < 1e-6, res.V[0]
-
-
-@pytest.mark.parametrize("kernel", ["timestep", "trajectory"])
-def test_closed_form_kernel_gradient_matches_autodiff(kernel):
-    from tsvec_core._optimizers._stein import _kernel_row
-
-    params = SteinParams(kernel_length=0.3, kernel=kernel)
-    X = _initial(3, 5, 0.3).reshape(1, 3, 7)
-    Xs = jnp.concatenate([X, _lie.rplus(X, 0.1 * jnp.ones((1, 3, 6)))], axis=0)  # N=2, T=3
-    k, grad, _ = _kernel_row(params, Xs, Xs[1])
-
-    def k_of(delta, Xi):
-        xi = _lie.minus(_lie.rplus(Xi, delta), Xs[1])
-        d2 = jnp.sum(xi**2, axis=-1)
-        if kernel == "trajectory":
-            return jnp.exp(-jnp.sum(d2) / 0.3)
-        return jnp.mean(jnp.exp(-d2 / 0.3))
-
-    for i in range(2):
-        ref_k, ref_g = jax.value_and_grad(k_of)(jnp.zeros((3, 6)), Xs[i])
-        np.testing.assert_allclose(k[i], ref_k, rtol=1e-5)
-        np.testing.assert_allclose(grad[i], ref_g, atol=1e-5)

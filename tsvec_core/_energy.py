@@ -16,8 +16,9 @@ blocks (paper Eq. trajectory_terms):
 The Jacobian is taken with respect to the right-perturbation coordinates ``δ_t = (v_t, ω_t)`` of
 every waypoint and is returned with its structure instead of as a dense (M, 6T) matrix:
 ``J_smooth`` (T−2, 6, 3, 6) — each smoothness residual touches three consecutive waypoints —
-``J_af`` (T, 2, 6) — alignment and attachment touch one waypoint — and ``J_ergodic`` (S, T, 3),
-dense but of rank ≤ S and acting on the translation part ``v_t`` only. All blocks are exact
+``J_af`` (T, 2, 6) — alignment and attachment touch one waypoint — and ``J_ergodic`` (T, 3, S),
+dense but of rank ≤ S and acting on the translation part ``v_t`` only (stored column-wise, the
+layout the band solves of the Woodbury identity consume). All blocks are exact
 derivatives of the evaluated residual (forward-mode autodiff through ``x ⊕ δ`` at ``δ = 0`` for
 the local blocks, the closed-form chain rule for the ergodic block).
 """
@@ -71,7 +72,7 @@ class Linearization:
     res: Residuals
     J_smooth: jax.Array  # (T-2, 6, 3, 6): d r_s[s] / d δ_{s+j}, j = 0, 1, 2
     J_af: jax.Array  # (T, 2, 6)
-    J_ergodic: jax.Array  # (S, T, 3): d r_e / d v_t
+    J_ergodic: jax.Array  # (T, 3, S): d r_e / d v_t
 
 
 # ----------------------------------------------------------------------------- local blocks
@@ -177,26 +178,27 @@ def _ergodic_residual(problem: Problem, X: jax.Array, idx: jax.Array) -> jax.Arr
 
 
 def _ergodic_jacobian(problem: Problem, X: jax.Array, idx: jax.Array):
-    """Residual (S,) and ``∂r_e/∂v_t`` (S, T, 3).
+    """Residual (S,) and ``∂r_e/∂v_t`` as (T, 3, S).
 
     ``∂c/∂p_t = (1/D) Σ_k (B_{n_tk} − c m_{n_tk}) ⊗ ∂κ_tk/∂p_t`` with
-    ``∂κ/∂p = κ (v − p)/σ²``; the right perturbation moves the position by ``R_t v``.
+    ``∂κ/∂p = κ (v − p)/σ²``; the right perturbation moves the position by ``R_t v``. The
+    gathered basis slab (T, K, S) is read once: one batched (4 × K)·(K × S) product per waypoint
+    gives both ``Σ_k κ_tk B_{n_tk}`` (for c) and ``Σ_k (R_tᵀ∂κ_tk/∂p) B_{n_tk}`` (2× cheaper than
+    contracting into an (S, T, 3) layout, measured).
     """
     pos = _lie.translation(X)
     _, diff, w = _footprint(problem, pos, idx)
     m = problem.mass[idx]  # (T, K)
     Bg = problem.basis[idx]  # (T, K, S)
     D = jnp.sum(w * m) + _D_EPS
-    c = jnp.einsum("tk,tks->s", w, Bg) / D
-    dw = w[..., None] * diff / problem.footprint_sigma**2  # (T, K, 3)
-    dc_dp = (
-        jnp.einsum("tks,tkd->std", Bg, dw)
-        - c[:, None, None] * jnp.einsum("tk,tkd->td", m, dw)[None]
-    ) / D
     R = jax.vmap(lambda q: _lie.se3(q).rotation().as_matrix())(X)  # (T, 3, 3)
-    dc_dv = jnp.einsum("std,tde->ste", dc_dp, R)
+    dw = w[..., None] * diff / problem.footprint_sigma**2  # (T, K, 3) ∂κ/∂p
+    dw_v = jnp.einsum("tkd,tde->tek", dw, R)  # (T, 3, K) ∂κ/∂v
+    G = jnp.einsum("tak,tks->tas", jnp.concatenate([w[:, None], dw_v], axis=1), Bg)
+    c = jnp.sum(G[:, 0], axis=0) / D
+    dc_dv = (G[:, 1:] - jnp.einsum("tk,tek->te", m, dw_v)[..., None] * c) / D  # (T, 3, S)
     scale = _ergodic_scale(problem)
-    return scale * (c - problem.target), scale[:, None, None] * dc_dv
+    return scale * (c - problem.target), dc_dv * scale
 
 
 # ----------------------------------------------------------------------------- public API
@@ -241,7 +243,7 @@ def gradient(lin: Linearization) -> jax.Array:
     gs = jnp.einsum("sajd,sa->sjd", lin.J_smooth, lin.res.smooth)  # (T-2, 3, 6)
     for j in range(3):
         g = g.at[j : T - 2 + j].add(gs[:, j])
-    ge = jnp.einsum("std,s->td", lin.J_ergodic, lin.res.ergodic)
+    ge = jnp.einsum("tds,s->td", lin.J_ergodic, lin.res.ergodic)
     return g.at[:, :3].add(ge)
 
 
@@ -263,9 +265,10 @@ def gn_band(lin: Linearization) -> jax.Array:
 
 
 def lowrank_factor(lin: Linearization) -> jax.Array:
-    """Ergodic Jacobian as rows (S, T, 6) (zeros on ω), so that ``J_eᵀJ_e = Σ_a u_a u_aᵀ``."""
+    """Ergodic Jacobian as columns (T, 6, S) (zeros on ω): ``J_eᵀJ_e = Σ_a u_a u_aᵀ`` with
+    ``u_a = U[..., a]`` (the layout of :func:`tsvec_core._linalg.solve_banded_lowrank`)."""
     Je = lin.J_ergodic
-    return jnp.concatenate([Je, jnp.zeros_like(Je)], axis=-1)
+    return jnp.concatenate([Je, jnp.zeros_like(Je)], axis=1)
 
 
 def dense_jacobian(lin: Linearization) -> jax.Array:
@@ -279,7 +282,7 @@ def dense_jacobian(lin: Linearization) -> jax.Array:
     eye = jnp.eye(T, dtype=Jaf.dtype)
     rows_a = eye[:, :, None] * Jaf[:, 0, None, :]
     rows_f = eye[:, :, None] * Jaf[:, 1, None, :]
-    rows_e = jnp.concatenate([Je, jnp.zeros_like(Je)], axis=-1)
+    rows_e = jnp.moveaxis(jnp.concatenate([Je, jnp.zeros_like(Je)], axis=1), -1, 0)
     return jnp.concatenate(
         [
             rows_s.reshape(-1, 6 * T),

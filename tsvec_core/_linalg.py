@@ -1,14 +1,15 @@
 """Linear solves with block-banded plus low-rank symmetric positive definite matrices.
 
-The Gauss–Newton matrix of a trajectory is ``A + Uᵀ U`` where ``A`` couples each waypoint with
+The Gauss–Newton matrix of a trajectory is ``A + U Uᵀ`` where ``A`` couples each waypoint with
 its two neighbours on either side (6×6 blocks, block bandwidth 2: smoothness uses second
-differences) and ``U`` (r × 6T) holds r dense rows (the ergodic Jacobian, kernel gradients).
-Grouping waypoints in pairs makes ``A`` block-tridiagonal with 12×12 blocks, which a block
-Cholesky factors in O(T) with a scan; the low-rank part is handled by Woodbury's identity:
+differences) and ``U`` (6T × r, stored (T, 6, r)) holds r dense columns (the ergodic Jacobian,
+kernel gradients). Grouping waypoints in pairs makes ``A`` block-tridiagonal with 12×12 blocks,
+which a block Cholesky factors in O(T) with a scan; the low-rank part is handled by Woodbury's
+identity:
 
-    (A + UᵀU)⁻¹ b = A⁻¹b − A⁻¹Uᵀ (I + U A⁻¹ Uᵀ)⁻¹ U A⁻¹ b.
+    (A + UUᵀ)⁻¹ b = A⁻¹b − A⁻¹U (I + Uᵀ A⁻¹ U)⁻¹ Uᵀ A⁻¹ b.
 
-Nothing of size (6T)² is ever formed. Cost: O(T·r·12²) for ``A⁻¹Uᵀ`` and O(r²·6T) for the
+Nothing of size (6T)² is ever formed. Cost: O(T·r·12²) for ``L⁻¹U`` and O(r²·6T) for the
 r×r capacitance matrix.
 """
 
@@ -110,16 +111,17 @@ def band_cholesky(band: jax.Array) -> BandFactor:
     return BandFactor(L=L, Linv=Linv, C=C, T=T)
 
 
-def band_solve(factor: BandFactor, b: jax.Array) -> jax.Array:
-    """Solve ``A x = b`` for b (T, 6) or (T, 6, m)."""
-    squeeze = b.ndim == 2
-    if squeeze:
-        b = b[..., None]
+def _pairs(b: jax.Array) -> jax.Array:
+    """(T, 6, m) -> (T/2, 12, m), padding an odd T with a zero waypoint."""
     T, m = b.shape[0], b.shape[-1]
     if T % 2:
         b = jnp.concatenate([b, jnp.zeros((1, 6, m), b.dtype)], axis=0)
-    n = b.shape[0] // 2
-    bp = b.reshape(n, 12, m)
+    return b.reshape(b.shape[0] // 2, 12, m)
+
+
+def band_forward(factor: BandFactor, b: jax.Array) -> jax.Array:
+    """``y = L⁻¹ b`` for b (T, 6, m), returned pair-grouped (T/2, 12, m)."""
+    bp = _pairs(b)
 
     def fwd(y_prev, inp):
         Li, C_k, b_k = inp
@@ -128,7 +130,11 @@ def band_solve(factor: BandFactor, b: jax.Array) -> jax.Array:
 
     y0 = factor.Linv[0] @ bp[0]
     _, ys = jax.lax.scan(fwd, y0, (factor.Linv[1:], factor.C[1:], bp[1:]))
-    y = jnp.concatenate([y0[None], ys], axis=0)
+    return jnp.concatenate([y0[None], ys], axis=0)
+
+
+def band_backward(factor: BandFactor, y: jax.Array) -> jax.Array:
+    """``x = L⁻ᵀ y`` for pair-grouped y (T/2, 12, m) -> (T, 6, m)."""
 
     def bwd(x_next, inp):
         Li, C_next, y_k = inp
@@ -137,21 +143,30 @@ def band_solve(factor: BandFactor, b: jax.Array) -> jax.Array:
 
     x_last = factor.Linv[-1].T @ y[-1]
     _, xs = jax.lax.scan(bwd, x_last, (factor.Linv[:-1], factor.C[1:], y[:-1]), reverse=True)
-    x = jnp.concatenate([xs, x_last[None]], axis=0).reshape(2 * n, 6, m)[:T]
+    n = y.shape[0]
+    return jnp.concatenate([xs, x_last[None]], axis=0).reshape(2 * n, 6, -1)[: factor.T]
+
+
+def band_solve(factor: BandFactor, b: jax.Array) -> jax.Array:
+    """Solve ``A x = b`` for b (T, 6) or (T, 6, m)."""
+    squeeze = b.ndim == 2
+    x = band_backward(factor, band_forward(factor, b[..., None] if squeeze else b))
     return x[..., 0] if squeeze else x
 
 
 def solve_banded_lowrank(band: jax.Array, U: jax.Array, b: jax.Array) -> jax.Array:
-    """Solve ``(A + UᵀU) x = b``; band (T, 3, 6, 6) SPD, U (r, T, 6), b (T, 6) -> x (T, 6)."""
+    """Solve ``(A + U Uᵀ) x = b``; band (T, 3, 6, 6) SPD, U (T, 6, r) columns, b (T, 6) -> (T, 6).
+
+    With ``A = L Lᵀ``, ``W = L⁻¹U`` and ``y = L⁻¹b`` Woodbury's identity reads
+    ``x = L⁻ᵀ (y − W (I + WᵀW)⁻¹ Wᵀ y)``: the r right-hand sides need only the forward
+    substitution (half the work of forming ``A⁻¹U``), the backward one runs for one vector.
+    """
     factor = band_cholesky(band)
-    r = U.shape[0]
-    T = band.shape[0]
-    Ut = jnp.moveaxis(U, 0, -1)  # (T, 6, r)
-    Y = band_solve(factor, Ut)  # A⁻¹Uᵀ, (T, 6, r)
-    cap = jnp.eye(r, dtype=band.dtype) + jnp.einsum("atd,tdb->ab", U, Y)
-    x0 = band_solve(factor, b)
-    rhs = jnp.einsum("atd,td->a", U, x0)
+    r = U.shape[-1]
+    W = band_forward(factor, U)  # (T/2, 12, r)
+    y = band_forward(factor, b[..., None])  # (T/2, 12, 1)
+    Wf, yf = W.reshape(-1, r), y.reshape(-1, 1)
+    cap = jnp.eye(r, dtype=band.dtype) + Wf.T @ Wf
     cf = jax.scipy.linalg.cho_factor(cap, lower=True)
-    z = jax.scipy.linalg.cho_solve(cf, rhs)
-    del T
-    return x0 - jnp.einsum("tdb,b->td", Y, z)
+    z = jax.scipy.linalg.cho_solve(cf, Wf.T @ yf)  # (r, 1)
+    return band_backward(factor, (yf - Wf @ z).reshape(y.shape))[..., 0]

@@ -58,6 +58,7 @@ import jax_dataclasses as jdc
 
 from .. import _energy, _lie, _linalg
 from .._problem import Problem
+from . import _pairs
 from ._common import (
     MAP_BATCH,
     STEIN_BATCH,
@@ -132,41 +133,27 @@ def stein_init(problem: Problem, params: SteinParams, X0: jax.Array) -> SteinSta
     )
 
 
-def _kernel_row(params: SteinParams, Xs: jax.Array, Xj: jax.Array):
-    """Kernel values k_ij (N,), gradients ∇_1 k(X_i, X_j) at X_i (N, T, 6) and Ad_{X_j⁻¹X_i}.
+def _directions(params: SteinParams, Xc: jax.Array, gc: jax.Array, j: jax.Array, beta):
+    """φ_j (T, 6), transported kernel gradients β ĝ_ij (6 components (N, T)) and k_ij (N,).
 
-    With ``ξ_t = x_i,t ⊖ x_j,t = log(x_j,t⁻¹ x_i,t)`` the right-perturbation derivative is
-    ``∂ξ_t/∂δ_t = J_r⁻¹(ξ_t)`` (jaxlie's ``jlog`` of the relative pose), so
-    ``∇_t exp(−‖ξ_t‖²/l) = −(2/l) exp(−‖ξ_t‖²/l) J_r⁻¹(ξ_t)ᵀ ξ_t`` in closed form (tests check
-    it against autodiff); this is ~10× cheaper than differentiating through log/exp for the
-    N²·T pairs.
+    ``Xc`` (7, N, T) and ``gc`` (6, N, T) are the particles and gradients as component arrays
+    (:mod:`._pairs`, which has the closed-form kernel gradient
+    ``∇_t exp(−‖ξ_t‖²/l) = −(2/l) exp(−‖ξ_t‖²/l) J_r⁻¹(ξ_t)ᵀ ξ_t``).
     """
-    T = Xj.shape[0]
-    rel = _lie.se3(Xj).inverse() @ _lie.se3(Xs)  # (N, T): x_j⁻¹ x_i
-    xi = rel.log()  # (N, T, 6)
-    Jinv = rel.jlog()  # (N, T, 6, 6)
-    d2 = jnp.sum(xi**2, axis=-1)
-    dir_ = jnp.einsum("ntab,nta->ntb", Jinv, xi) * (-2.0 / params.kernel_length)
-    if params.kernel == "trajectory":
-        k = jnp.exp(-jnp.sum(d2, axis=-1) / params.kernel_length)
-        grad = k[:, None, None] * dir_
-    else:
-        norm = (1.0 / T) if params.kernel_normalize == "mean" else 1.0
-        e = norm * jnp.exp(-d2 / params.kernel_length)
-        k = jnp.sum(e, axis=-1)
-        grad = e[..., None] * dir_
-    return k, grad, rel.adjoint()  # (N,), (N, T, 6), (N, T, 6, 6)
-
-
-def _directions(params: SteinParams, X: jax.Array, g: jax.Array, j: jax.Array, beta):
-    """φ_j (T, 6), transported kernel gradients β ĝ_ij (N, T, 6) and k_ij (N,) for particle j."""
-    k, grad_k, Ad = _kernel_row(params, X, X[j])
-    if not params.repulsion:
-        grad_k = jnp.zeros_like(grad_k)
-    N = X.shape[0]
-    g_hat = beta * jnp.einsum("itab,itb->ita", Ad, grad_k)
-    drive = jnp.einsum("itab,itb->ita", Ad, -k[:, None, None] * g)
-    phi = (jnp.sum(drive, axis=0) + jnp.sum(g_hat, axis=0)) / N
+    N = Xc.shape[1]
+    k, drive, g_hat = _pairs.kernel_row(
+        Xc[:, j],
+        Xc,
+        gc,
+        params.kernel_length,
+        params.kernel,
+        params.kernel_normalize,
+        beta,
+        params.repulsion,
+    )
+    phi = (
+        jnp.stack([d + jnp.sum(c, axis=0) for d, c in zip(drive, g_hat, strict=True)], axis=-1) / N
+    )
     return phi, g_hat, k
 
 
@@ -177,12 +164,13 @@ def _structured_solve(params, band_all, U_self, phi, g_hat, k, mu):
     band = jnp.einsum("i,itkab->tkab", k2, band_all)
     band = _linalg.add_diagonal(band, mu * kappa)
     if params.kernel_rank is not None and params.kernel_rank < N:
-        # Keep the M largest kernel-gradient rows: the others are ~0 once particles separate,
-        # and each row costs O(6T·(S+M)) in the capacitance matrix.
-        norms = jnp.sum(g_hat.reshape(N, -1) ** 2, axis=-1)
+        # Keep the M largest kernel-gradient columns: the others are ~0 once particles
+        # separate, and each costs O(6T·(S+M)) in the capacitance matrix.
+        norms = sum(jnp.sum(c**2, axis=-1) for c in g_hat)
         _, top = jax.lax.top_k(norms, params.kernel_rank)
-        g_hat = g_hat[top]
-    U = jnp.concatenate([jnp.sqrt(kappa) * U_self, g_hat / jnp.sqrt(N)], axis=0)
+        g_hat = tuple(c[top] for c in g_hat)
+    g_cols = jnp.stack([c.T for c in g_hat], axis=1)  # (T, 6, M) columns
+    U = jnp.concatenate([jnp.sqrt(kappa) * U_self, g_cols / jnp.sqrt(N)], axis=-1)
     return _linalg.solve_banded_lowrank(band, U, phi)
 
 
@@ -199,8 +187,9 @@ def stein_directions(
 
     Args:
         X: (N, T, 7) particles; g: (N, T, 6) right-perturbation gradients of V;
-        band_all: (N, T, 3, 6, 6) banded part of each H_i; U_all: (N, r, T, 6) low-rank rows
-            of each H_i (``H_i = band_i + Σ_a u_a u_aᵀ``). Ignored when not preconditioned.
+        band_all: (N, T, 3, 6, 6) banded part of each H_i; U_all: (N, T, 6, r) low-rank
+            columns of each H_i (``H_i = band_i + Σ_a u_a u_aᵀ``). Ignored when not
+            preconditioned.
         mu: (N,) damping per particle (default ``params.damping`` for all).
         beta: repulsion weight.
 
@@ -209,23 +198,25 @@ def stein_directions(
     N, T = X.shape[:2]
     mu = jnp.full((N,), params.damping, X.dtype) if mu is None else mu
     if params.preconditioned and params.precond == "exact":
-        r = U_all.shape[1]
+        r = U_all.shape[-1]
         H_all = jax.lax.map(
             lambda a: (
                 _linalg.band_to_dense(a[0])
-                + jnp.einsum("ai,aj->ij", a[1].reshape(r, -1), a[1].reshape(r, -1))
+                + jnp.einsum("ia,ja->ij", a[1].reshape(-1, r), a[1].reshape(-1, r))
             ),
             (band_all, U_all),
         )  # (N, 6T, 6T)
 
+    Xc, gc = _pairs.to_components(X), _pairs.to_components(g)
+
     def per_particle(j):
-        phi, g_hat, k = _directions(params, X, g, j, beta)
+        phi, g_hat, k = _directions(params, Xc, gc, j, beta)
         k_other = jnp.max(jnp.where(jnp.arange(N) == j, 0.0, k)) if N > 1 else jnp.zeros(())
         if not params.preconditioned:
             return phi, k_other
         if params.precond == "exact":
             k2 = k**2 / N
-            Gf = g_hat.reshape(N, -1)
+            Gf = jnp.stack(g_hat, axis=-1).reshape(N, -1)
             S = jnp.einsum("i,iab->ab", k2, H_all) + Gf.T @ Gf / N
             S = S + mu[j] * jnp.sum(k2) * jnp.eye(6 * T, dtype=X.dtype)
             return jnp.linalg.solve(S, phi.reshape(-1)).reshape(T, 6), k_other
@@ -246,7 +237,7 @@ def _stein_phase(problem: Problem, state: SteinState, params: SteinParams) -> St
     lin = batched_linearize(problem, X)
     g = jax.vmap(_energy.gradient)(lin)  # (N, T, 6)
     band_all = jax.vmap(_energy.gn_band)(lin)  # (N, T, 3, 6, 6)
-    U_all = jax.vmap(_energy.lowrank_factor)(lin)  # (N, S, T, 6)
+    U_all = jax.vmap(_energy.lowrank_factor)(lin)  # (N, T, 6, S)
     hl = jnp.asarray(params.repulsion_half_life, X.dtype)
     beta = jnp.where(hl > 0, 0.5 ** (state.iterations.astype(X.dtype) / jnp.maximum(hl, 1e-9)), 1.0)
     alpha, k_other = stein_directions(params, X, g, band_all, U_all, state.mu, beta)
