@@ -1,9 +1,13 @@
-"""Core timings on bunny (T = 200): r + J for 100 trajectories, TSVEC seconds per iteration at
-several particle counts, GN to convergence, and peak memory.
+"""Core timings on bunny (T = 200) beside issue 11's goals and the authors' code on this machine.
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_core.py [--scene bunny] [--particles 4 16 32 100]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_core.py [--scene bunny] [--particles 16 100]
+        [--variants paper robust] [--sdf-eval grid network]
 
-Each measurement runs in a fresh subprocess so that its peak resident memory is its own.
+Measured: r + J for 100 trajectories; GN to convergence; TSVEC seconds per iteration at each
+particle count and update variant (the *marginal* cost: two runs of ``iters`` and ``3·iters``
+iterations, the difference divided by ``2·iters``, so start-up and the final report are not
+spread over the iterations); the first compile; peak memory. Each measurement runs in a fresh
+subprocess so that its peak resident memory is its own.
 """
 
 from __future__ import annotations
@@ -18,29 +22,30 @@ import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-
-def _setup(scene_name: str, steps: int):
-    from app.scenes import resolve_scene, scene_problem
-
-    scene = resolve_scene(scene_name)
-    problem, _, _ = scene_problem(scene, steps=steps)
-    return scene, problem
+#: Issue 11's goals and the figures it quotes (seconds; authors' code on this machine, and the
+#: paper's GPU figure at N = 100).
+GOALS = {"rj": 0.15, "gn": 1.0, 16: 0.1, 100: 1.0}
+AUTHORS = {4: 0.45, 16: 3.6, 32: 15.0, 100: None}
+PAPER_GPU = {100: 0.14}
 
 
 def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _child(kind: str, scene_name: str, steps: int, n: int, iters: int) -> dict:
+def _child(kind: str, scene_name: str, steps: int, n: int, iters: int, variant: str, ev: str):
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from tsvec_core import PlanConfig, plan
+    from app.scenes import resolve_scene, scene_sdf
+    from tsvec_core import PlanConfig, make_problem, plan
     from tsvec_core._optimizers._common import batched_linearize
     from tsvec_core._problem import farthest_roi_pair, initial_trajectories
 
-    scene, problem = _setup(scene_name, steps)
+    scene = resolve_scene(scene_name)
+    sdf, _ = scene_sdf(scene)
+    problem = make_problem(scene, sdf, steps=steps, sdf_eval=ev)
     base = _peak_mb()
     if kind == "rj":
         ends = farthest_roi_pair(np.asarray(problem.points), np.asarray(problem.roi))
@@ -48,75 +53,94 @@ def _child(kind: str, scene_name: str, steps: int, n: int, iters: int) -> dict:
         f = jax.jit(batched_linearize)
         jax.block_until_ready(f(problem, X))
         t = time.perf_counter()
-        for _ in range(3):
+        for _ in range(5):
             jax.block_until_ready(f(problem, X))
-        return dict(
-            kind=kind, n=n, seconds=(time.perf_counter() - t) / 3, peak_mb=_peak_mb(), base_mb=base
-        )
-    method = kind
-    cfg = PlanConfig.paper(
-        method, n_particles=n, iters=iters, report_every=30.0
-    )
+        return dict(seconds=(time.perf_counter() - t) / 5, peak_mb=_peak_mb(), base_mb=base)
+
+    def cfg(k):
+        return PlanConfig.paper(kind, n_particles=n, iters=k, report_every=60.0, variant=variant)
+
     t0 = time.perf_counter()
-    plan(problem, method, PlanConfig.paper(method, n_particles=n, iters=2))  # compile
+    plan(problem, kind, cfg(2))  # compile (and fill the XLA cache)
     compile_s = time.perf_counter() - t0
-    res = plan(problem, method, cfg)
-    per_iter = res.wall_time / max(res.iterations, 1)
+    if kind == "gn":
+        res = plan(problem, kind, cfg(iters))
+        return dict(
+            iterations=res.iterations,
+            seconds=res.wall_time,
+            status=res.status,
+            V=float(res.V[res.best_index]),
+            compile_s=compile_s,
+            peak_mb=_peak_mb(),
+        )
+    a = plan(problem, kind, cfg(iters))
+    b = plan(problem, kind, cfg(3 * iters))
+    per_iter = (b.wall_time - a.wall_time) / max(b.iterations - a.iterations, 1)
     return dict(
-        kind=kind,
-        n=n,
-        iterations=res.iterations,
-        seconds=res.wall_time,
+        iterations=(a.iterations, b.iterations),
         per_iter=per_iter,
-        V=float(res.V[res.best_index]),
+        fixed_s=a.wall_time - per_iter * a.iterations,
         compile_s=compile_s,
         peak_mb=_peak_mb(),
         base_mb=base,
-        status=res.status,
     )
+
+
+def _run(*args) -> dict | None:
+    out = subprocess.run(
+        [sys.executable, __file__, "--child", *map(str, args)], capture_output=True, text=True
+    )
+    if out.returncode != 0:
+        print("FAILED", args, out.stderr[-2000:])
+        return None
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scene", default="bunny")
     ap.add_argument("--steps", type=int, default=200)
-    ap.add_argument("--particles", type=int, nargs="+", default=[4, 16, 32, 100])
-    ap.add_argument("--iters", type=int, default=10)
-    ap.add_argument("--child", nargs=5)
+    ap.add_argument("--particles", type=int, nargs="+", default=[16, 100])
+    ap.add_argument("--iters", type=int, default=5)
+    ap.add_argument("--variants", nargs="+", default=["paper", "robust"])
+    ap.add_argument("--sdf-eval", nargs="+", default=["grid"], choices=["grid", "network"])
+    ap.add_argument("--child", nargs=7)
     a = ap.parse_args()
     if a.child:
-        kind, scene, steps, n, iters = a.child
-        print(json.dumps(_child(kind, scene, int(steps), int(n), int(iters))))
+        kind, scene, steps, n, iters, variant, ev = a.child
+        print(json.dumps(_child(kind, scene, int(steps), int(n), int(iters), variant, ev)))
         return 0
-    jobs = [("rj", 100, 1), ("gn", 1, 500)] + [("tsvec", n, a.iters) for n in a.particles]
     print(f"scene {a.scene}, T={a.steps}, load average {os.getloadavg()}")
-    for kind, n, iters in jobs:
-        out = subprocess.run(
-            [sys.executable, __file__, "--child", kind, a.scene, str(a.steps), str(n), str(iters)],
-            capture_output=True,
-            text=True,
-        )
-        if out.returncode != 0:
-            print(kind, n, "FAILED", out.stderr[-2000:])
-            continue
-        r = json.loads(out.stdout.strip().splitlines()[-1])
-        if kind == "rj":
+    print("| measurement | SDF | ours | goal | authors' code (this CPU) | paper (GPU) |")
+    print("|---|---|---|---|---|---|")
+    for ev in a.sdf_eval:
+        r = _run("rj", a.scene, a.steps, 100, 1, "paper", ev)
+        if r:
             print(
-                f"r+J for {n} x {a.steps} poses: {r['seconds']:.3f} s, "
-                f"peak RSS {r['peak_mb']:.0f} MB"
+                f"| r + J, 100 × {a.steps} poses | {ev} | {r['seconds']:.3f} s "
+                f"(peak {r['peak_mb']:.0f} MB) | ≤ {GOALS['rj']} s | – | – |"
             )
-        elif kind == "gn":
+        r = _run("gn", a.scene, a.steps, 1, 500, "paper", ev)
+        if r:
             print(
-                f"gn: {r['iterations']} iterations to {r['status']} in {r['seconds']:.2f} s "
-                f"({r['per_iter'] * 1e3:.1f} ms/it), V={r['V']:.4g}, "
-                f"compile {r['compile_s']:.1f} s, "
-                f"peak RSS {r['peak_mb']:.0f} MB"
+                f"| GN to {r['status']} | {ev} | {r['seconds']:.2f} s, {r['iterations']} its, "
+                f"V={r['V']:.4g} | ≤ {GOALS['gn']} s | 21–32 its × 0.31 s | – |"
             )
-        else:
-            print(
-                f"tsvec N={n}: {r['per_iter']:.3f} s/iteration over {r['iterations']} its, "
-                f"compile {r['compile_s']:.1f} s, peak RSS {r['peak_mb']:.0f} MB"
-            )
+        for variant in a.variants:
+            for n in a.particles:
+                r = _run("tsvec", a.scene, a.steps, n, a.iters, variant, ev)
+                if not r:
+                    continue
+                goal = f"≤ {GOALS[n]} s" if n in GOALS else "–"
+                auth = AUTHORS.get(n)
+                auth_s = f"{auth} s" if auth else ("fails" if n in AUTHORS else "–")
+                gpu = f"{PAPER_GPU[n]} s" if n in PAPER_GPU else "–"
+                print(
+                    f"| TSVEC ({variant}) N = {n} | {ev} | {r['per_iter']:.3f} s/it "
+                    f"(start+report {r['fixed_s']:.1f} s, first compile {r['compile_s']:.0f} s, "
+                    f"peak {r['peak_mb']:.0f} MB) | {goal} | {auth_s} | {gpu} |",
+                    flush=True,
+                )
     return 0
 
 

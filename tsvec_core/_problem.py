@@ -155,6 +155,11 @@ def median_knn_radius(points: np.ndarray, k: int) -> float:
     return float(np.median(d[:, -1]))
 
 
+#: How planning evaluates the neural SDF: "grid" (its tricubic B-spline fit, ``_sdf_grid``; 5–7×
+#: cheaper per waypoint, error measured in docs/optimizers.md) or "network" (the MLP itself).
+SDF_EVALS = ("grid", "network")
+
+
 def make_problem(
     scene: Any,
     sdf: Any,
@@ -162,12 +167,27 @@ def make_problem(
     steps: int = 200,
     weights: Weights | None = None,
     footprint_sigma: float | None = None,
+    sdf_eval: str = "grid",
+    sdf_grid_resolution: int | None = None,
 ) -> Problem:
-    """Problem for a prepared scene (``tsvec_core.Scene``) and a trained neural SDF model."""
+    """Problem for a prepared scene (``tsvec_core.Scene``) and a trained neural SDF model.
+
+    ``sdf_eval`` (one of :data:`SDF_EVALS`) chooses how the energy evaluates the SDF;
+    ``sdf_grid_resolution`` the grid's nodes per axis (None: ``_sdf_grid.DEFAULT_RESOLUTION``).
+    The grid is built once per SDF and kept (in memory and beside the SDF cache).
+    """
     from ._sdf import sdf_value
+    from ._sdf_grid import DEFAULT_RESOLUTION, grid_sdf_value, sdf_grid
 
     if float(np.sum(scene.roi)) <= 0.0:
         raise TsvecInputError("the region of interest is empty: paint or load an ROI first")
+    if sdf_eval not in SDF_EVALS:
+        raise TsvecInputError(f"sdf_eval {sdf_eval!r} must be one of {', '.join(SDF_EVALS)}")
+    if sdf_eval == "grid":
+        res = DEFAULT_RESOLUTION if sdf_grid_resolution is None else int(sdf_grid_resolution)
+        sdf_params, sdf_fn = sdf_grid(sdf, resolution=res), grid_sdf_value
+    else:
+        sdf_params, sdf_fn = sdf, sdf_value
     return problem_from_arrays(
         scene.points,
         scene.roi,
@@ -175,8 +195,8 @@ def make_problem(
         scene.evecs,
         scene.target,
         scene.freq_weights,
-        sdf_params=sdf,
-        sdf_fn=sdf_value,
+        sdf_params=sdf_params,
+        sdf_fn=sdf_fn,
         steps=steps,
         knn_k=scene.config.knn_k,
         weights=weights,

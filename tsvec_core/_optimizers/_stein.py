@@ -64,7 +64,6 @@ from ._common import (
     STEIN_BATCH,
     Best,
     ChunkTrace,
-    batched_energy,
     batched_linearize,
     run_chunk,
 )
@@ -111,12 +110,23 @@ class SteinState:
     V_ref: jax.Array  # () lowest V seen at the last window check
     gn_done: jax.Array  # (N,) polish: GN's own stopping rule met
     interaction: jax.Array  # () max_{i≠j} k_ij at the last Stein step (1 before the first)
+    # The linearisation at X (N-batched): the trial point of a Stein step is linearised instead
+    # of only evaluated, so an accepted step's linearisation is the next step's (one
+    # linearisation per iteration instead of a linearisation and an energy: −25 % at N = 100).
+    # Not kept up to date in the polish phase, which never returns to a Stein step.
+    lin: _energy.Linearization
+
+
+def _energies(lin: _energy.Linearization) -> jax.Array:
+    """V (N,) of N-batched linearisations (their residuals are those of the energy)."""
+    return jax.vmap(lambda r: r.terms()["V"])(lin.res)
 
 
 def stein_init(problem: Problem, params: SteinParams, X0: jax.Array) -> SteinState:
     """State at the particles X0 (N, T, 7): Stein phase, damping ``params.damping``."""
     N = X0.shape[0]
-    V = batched_energy(problem, X0)
+    lin = batched_linearize(problem, X0)
+    V = _energies(lin)
     best = jnp.min(jnp.where(jnp.isfinite(V), V, jnp.inf))
     return SteinState(
         X=X0,
@@ -130,6 +140,7 @@ def stein_init(problem: Problem, params: SteinParams, X0: jax.Array) -> SteinSta
         V_ref=best,
         gn_done=jnp.zeros((N,), bool),
         interaction=jnp.asarray(1.0, X0.dtype),
+        lin=lin,
     )
 
 
@@ -233,8 +244,7 @@ def stein_update(
 
 
 def _stein_phase(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
-    X = state.X
-    lin = batched_linearize(problem, X)
+    X, lin = state.X, state.lin
     g = jax.vmap(_energy.gradient)(lin)  # (N, T, 6)
     band_all = jax.vmap(_energy.gn_band)(lin)  # (N, T, 3, 6, 6)
     U_all = jax.vmap(_energy.lowrank_factor)(lin)  # (N, T, 6, S)
@@ -242,16 +252,24 @@ def _stein_phase(problem: Problem, state: SteinState, params: SteinParams) -> St
     beta = jnp.where(hl > 0, 0.5 ** (state.iterations.astype(X.dtype) / jnp.maximum(hl, 1e-9)), 1.0)
     alpha, k_other = stein_directions(params, X, g, band_all, U_all, state.mu, beta)
     X_try = _lie.normalize(_lie.rplus(X, params.step * alpha))
-    V_try = batched_energy(problem, X_try)
+    lin_try = batched_linearize(problem, X_try)
+    V_try = _energies(lin_try)
     if params.step_control:
         accept = jnp.isfinite(V_try) & (V_try <= state.V)
         X_new = jnp.where(accept[:, None, None], X_try, X)
         V_new = jnp.where(accept, V_try, state.V)
+        lin_new = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(accept.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+            lin_try,
+            lin,
+        )
         mu = jnp.where(accept, state.mu * params.damping_down, state.mu * params.damping_up)
         mu = jnp.clip(mu, params.damping, params.damping_max)
     else:
-        X_new, V_new, mu = X_try, V_try, state.mu
-    return dataclasses.replace(state, X=X_new, V=V_new, mu=mu, interaction=jnp.max(k_other))
+        X_new, V_new, lin_new, mu = X_try, V_try, lin_try, state.mu
+    return dataclasses.replace(
+        state, X=X_new, V=V_new, mu=mu, interaction=jnp.max(k_other), lin=lin_new
+    )
 
 
 def _polish_phase(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
