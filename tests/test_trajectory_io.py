@@ -55,11 +55,23 @@ def test_json_schema(tmp_path):
     t = _traj()
     doc = json.loads(save_trajectory(tmp_path / "t.json", t).read_text())
     assert doc["format"] == "tsvec-trajectory" and doc["version"] == 1
-    assert doc["frame"] == "object" and len(doc["poses"][0]) == 7
+    assert doc["frame"] == "mesh" and len(doc["poses"][0]) == 7
     assert {"method", "config", "metrics", "scene", "units"} <= set(doc)
     # The file's columns are [x, y, z, qw, qx, qy, qz] (memory: wxyz_xyz).
     T0 = t.Ts_mesh_waypoint[0]
     np.testing.assert_allclose(doc["poses"][0], np.concatenate([T0[4:], T0[:4]]), atol=1e-9)
+
+
+def test_legacy_object_frame_name_reads_as_mesh(tmp_path):
+    """Files written before the frame was called "mesh" said "object" for the same frame."""
+    t = _traj()
+    p = save_trajectory(tmp_path / "t.json", t)
+    doc = json.loads(p.read_text())
+    doc["frame"] = "object"
+    p.write_text(json.dumps(doc))
+    back = load_trajectory(p)
+    assert back.frame == "mesh"
+    np.testing.assert_allclose(back.Ts_mesh_waypoint, t.Ts_mesh_waypoint, atol=1e-9)
 
 
 @pytest.mark.parametrize("ext", ["csv", "npz"])

@@ -4,9 +4,9 @@ In memory a trajectory is ``Ts_mesh_waypoint`` (T, 7) ``wxyz_xyz`` like every po
 project: the tool pose of each waypoint in the **mesh frame** (the coordinates and units of the
 mesh file, not the planner's normalised object frame; :meth:`~tsvec_core.Scene.poses_to_mesh`
 maps between the two), its z-axis along the outward surface normal. Only the writers and the
-reader here choose the file's column order, rows ``[x, y, z, qw, qx, qy, qz]``; the files keep
-``frame: "object"`` as their (historical) name of the mesh frame. See
-docs/trajectory-format.md for the schema.
+reader here choose the file's column order, rows ``[x, y, z, qw, qx, qy, qz]``; files say
+``frame: "mesh"`` (files written before said ``"object"`` for the same frame; the reader maps
+that name to ``"mesh"``). See docs/trajectory-format.md for the schema.
 """
 
 from __future__ import annotations
@@ -30,6 +30,17 @@ MAX_FILE_BYTES = 256 * 1024 * 1024
 CSV_HEADER = "index,x,y,z,qw,qx,qy,qz"
 
 
+#: The frame every trajectory file is in: the mesh file's coordinates and units.
+MESH_FRAME = "mesh"
+# Files written before the frame was called "mesh" name the same frame "object".
+_LEGACY_FRAME_NAMES = {"object": MESH_FRAME}
+
+
+def _frame_name(name: Any) -> str:
+    name = str(name)
+    return _LEGACY_FRAME_NAMES.get(name, name)
+
+
 @dataclasses.dataclass(frozen=True)
 class TrajectoryFile:
     """Contents of a trajectory file.
@@ -37,12 +48,12 @@ class TrajectoryFile:
     Attributes:
         Ts_mesh_waypoint: (T, 7) ``wxyz_xyz`` tool poses in the mesh frame and ``units``.
         particles: optional (N, T, 7) ``wxyz_xyz``, mesh frame, every particle's trajectory.
-        frame: the file's ``frame`` field (``"object"``: the files' name of the mesh frame).
+        frame: the file's ``frame`` field, ``"mesh"`` (:data:`MESH_FRAME`).
     """
 
     Ts_mesh_waypoint: np.ndarray
     units: str = "unitless"
-    frame: str = "object"
+    frame: str = "mesh"
     method: str = ""
     config: dict[str, Any] = dataclasses.field(default_factory=dict)
     metrics: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -234,7 +245,7 @@ def _from_document(doc: Any, where: str) -> TrajectoryFile:
     return TrajectoryFile(
         Ts_mesh_waypoint=poses,
         units=units,
-        frame=str(doc.get("frame", "object")),
+        frame=_frame_name(doc.get("frame", MESH_FRAME)),
         method=str(doc.get("method", "")),
         config=doc.get("config", {}),
         metrics=doc.get("metrics", {}),
@@ -301,7 +312,7 @@ def load_trajectory(path: str | Path) -> TrajectoryFile:
             "format": FORMAT,
             "version": VERSION,
             "units": meta.get("units", "unitless"),
-            "frame": meta.get("frame", "object"),
+            "frame": meta.get("frame", MESH_FRAME),
             "method": meta.get("method", ""),
             "poses": rows,
         }

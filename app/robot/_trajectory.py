@@ -24,7 +24,7 @@ class PoseTrajectory:
 
     Ts_mesh_waypoint: np.ndarray
     units: str
-    frame: str = "object"
+    frame: str = "mesh"
     scene: dict = field(default_factory=dict)
     source: str = ""
 
