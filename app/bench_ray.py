@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from app import bench
+from app import bench, defaults
 from app.scenes import scene_label
 
 INSTALL_HINT = "--ray needs Ray, the optional extra tsvec[cluster]: pip install 'tsvec[cluster]'"
@@ -171,6 +171,7 @@ def _prepare_task(
     data_dir: str | None,
     warm_configs: list,
     jax_cache: str | None,
+    sdf_eval: str,
 ):
     """Scene + SDF of one scene, and the XLA cache filled for its methods.
 
@@ -183,7 +184,7 @@ def _prepare_task(
     where = _worker_setup(jax_cache)
     try:
         prep = bench.prepare_bench_scene(
-            scene_name, profile=profile, steps=steps, data_dir=data_dir
+            scene_name, profile=profile, steps=steps, data_dir=data_dir, sdf_eval=sdf_eval
         )
     except TsvecInputError as e:
         return None, {"input_error": str(e)}
@@ -298,6 +299,7 @@ def run_on_ray(
     steps: int,
     data_dir: str | None,
     stream,
+    sdf_eval: str = defaults.SDF_EVAL,
     address: str | None = None,
     workers: int | None = None,
     cpus_per_run: float = 1.0,
@@ -344,7 +346,7 @@ def run_on_ray(
         for scene, keys in by_scene.items():
             warm = list({k[1]: configs[k] for k in keys}.values())  # one config per method
             prep_ref, info_ref = prep_remote.remote(
-                scene, profile, steps, data_dir, warm, jax_cache
+                scene, profile, steps, data_dir, warm, jax_cache, sdf_eval
             )
             prep_refs[scene] = prep_ref
             info_refs[info_ref] = scene

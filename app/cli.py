@@ -7,6 +7,7 @@ Every subcommand reports bad arguments and bad files as one line on stderr with 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -110,6 +111,25 @@ def plan_overrides(args: argparse.Namespace) -> dict:
     return out
 
 
+#: ``tsvec plan`` options that name a ``make_problem`` setting (not a PlanConfig one): option
+#: dest -> keyword. They are recorded beside the PlanConfig in the trajectory file's "config".
+PLAN_PROBLEM_OPTIONS = {"sdf_eval": "sdf_eval"}
+
+
+def problem_overrides(args: argparse.Namespace) -> dict:
+    """The ``make_problem`` settings of the command line (each option has the app's default)."""
+    return {kw: getattr(args, dest) for dest, kw in PLAN_PROBLEM_OPTIONS.items()}
+
+
+def plan_trajectory(result, scene, args: argparse.Namespace):
+    """The trajectory file of a ``tsvec plan`` run: the core's, its "config" holding the
+    PlanConfig and the problem settings of the command line (:data:`PLAN_PROBLEM_OPTIONS`)."""
+    from tsvec_core import make_trajectory
+
+    traj = make_trajectory(result, scene, include_particles=args.all_particles)
+    return dataclasses.replace(traj, config={**traj.config, **problem_overrides(args)})
+
+
 def plan_parser() -> argparse.ArgumentParser:
     p = OneLineParser(
         prog="tsvec plan",
@@ -154,7 +174,7 @@ def _add_scene_options(p: argparse.ArgumentParser) -> None:
 
 def _add_method_options(p: argparse.ArgumentParser) -> None:
     """The method, its preset and the settings every method has (from the registry)."""
-    from tsvec_core import METHODS, PlanConfig
+    from tsvec_core import METHODS, SDF_EVALS, PlanConfig
 
     from . import defaults
 
@@ -181,6 +201,13 @@ def _add_method_options(p: argparse.ArgumentParser) -> None:
         help=f"iterations (a cap for {capped_methods}) (default: the preset's)",
     )
     p.add_argument("--steps", type=int, help="waypoints T (default: the preset's)")
+    p.add_argument(
+        "--sdf-eval",
+        choices=SDF_EVALS,
+        default=defaults.SDF_EVAL,
+        help="how the energy evaluates the neural SDF: grid (its 128³ tricubic fit, 5-7x "
+        "cheaper per waypoint) or network (the MLP itself); recorded in the file's config",
+    )
     p.add_argument("--seed", type=int, default=base.seed, help="seed of the initial noise")
 
 
@@ -350,7 +377,6 @@ def plan_main(argv: Sequence[str] | None = None) -> int:
     from tsvec_core import (
         TsvecInputError,
         Weights,
-        make_trajectory,
         plan,
         save_trajectory,
     )
@@ -392,7 +418,7 @@ def plan_main(argv: Sequence[str] | None = None) -> int:
                 file=sys.stderr,
             )
         problem, _, report = scene_problem(
-            scene, steps=steps, weights=weights, cache_dir=args.cache_dir
+            scene, steps=steps, weights=weights, cache_dir=args.cache_dir, **problem_overrides(args)
         )
         if not args.quiet:
             how = "cached" if report.cached else f"{report.train_seconds:.1f} s"
@@ -411,8 +437,7 @@ def plan_main(argv: Sequence[str] | None = None) -> int:
     for k, v in result.metrics.items():
         print(f"  {k:24s} {v:.6g}" if isinstance(v, float) else f"  {k:24s} {v}")
     if args.out:
-        traj = make_trajectory(result, scene, include_particles=args.all_particles)
-        save_trajectory(args.out, traj)
+        save_trajectory(args.out, plan_trajectory(result, scene, args))
         print(f"wrote {args.out}")
     return 0 if result.status != "diverged" else 1
 

@@ -6,6 +6,8 @@ optimiser) is found by ``tsvec plan`` instead of being prepared again, and the o
 
 * method and settings preset: ``tsvec`` with the ``fast`` preset (what a 2-core CPU plans in
   about a minute; ``paper`` is the paper's settings);
+* SDF evaluation: :data:`SDF_EVAL` (the neural SDF's tricubic grid fit, cheaper per waypoint
+  than the network itself);
 * horizon T: :data:`STEPS` of the preset (the paper's 200; 100 for the fast preset);
 * cache folder: ``$TSVEC_CACHE_DIR`` or ``~/.cache/tsvec`` (scene bases and SDFs), with the
   persistent XLA compilation cache in its ``jax/`` folder unless ``$TSVEC_JAX_CACHE`` says
@@ -27,6 +29,9 @@ METHOD = "tsvec"
 #: Settings presets of :class:`tsvec_core.PlanConfig` and the one used when none is chosen.
 PRESETS = ("fast", "paper")
 PRESET = "fast"
+#: How planning evaluates the neural SDF (``tsvec_core.make_problem``'s ``sdf_eval``, one of
+#: ``tsvec_core.SDF_EVALS``): the grid fit, 5-7x cheaper per waypoint than the network.
+SDF_EVAL = "grid"
 #: Horizon T (waypoints) of each preset: the paper's 200, halved for the fast preset.
 STEPS: dict[str, int] = {"fast": 100, "paper": 200}
 #: The studio's working folder when neither ``--data-dir`` nor the environment names one.
@@ -91,6 +96,7 @@ __all__ = [
     "METHOD",
     "PRESET",
     "PRESETS",
+    "SDF_EVAL",
     "STEPS",
     "STUDIO_DATA_DIR",
     "cache_dir",

@@ -393,11 +393,15 @@ def scene_problem(
     sdf_config: SdfConfig = SdfConfig(),
     footprint_sigma: float | None = None,
     cache_dir: str | os.PathLike | None = None,
+    sdf_eval: str = defaults.SDF_EVAL,
 ) -> tuple[Problem, SdfModel, SdfReport]:
-    """SDF + :class:`Problem` for a scene; ``steps`` None = the default preset's horizon T."""
+    """SDF + :class:`Problem` for a scene; ``steps`` None = the default preset's horizon T;
+    ``sdf_eval``: how the energy evaluates the SDF (``tsvec_core.SDF_EVALS``)."""
     sdf, report = scene_sdf(scene, sdf_config, cache_dir)
     T = int(steps) if steps is not None else defaults.steps()
-    problem = make_problem(scene, sdf, steps=T, weights=weights, footprint_sigma=footprint_sigma)
+    problem = make_problem(
+        scene, sdf, steps=T, weights=weights, footprint_sigma=footprint_sigma, sdf_eval=sdf_eval
+    )
     return problem, sdf, report
 
 

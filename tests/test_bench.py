@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 
-from app import bench
+from app import bench, defaults
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +55,7 @@ def test_csv_one_row_per_run(smoke_out):
         assert 0.0 <= float(r["roi_covered_fraction"]) <= 1.0
         assert int(r["iterations"]) >= 1 and float(r["time_s"]) > 0.0
         assert int(r["steps"]) == 24 and int(r["n_eig"]) == 30
+        assert r["sdf_eval"] == defaults.SDF_EVAL
     assert [r["deterministic"] for r in rows] == ["True", "False", "True", "False"]
     assert {r["n_particles"] for r in rows if r["method"] == "tsvec"} == {"3"}
 
@@ -99,6 +100,22 @@ def test_resume_skips_finished_runs(smoke_out, capsys):
     )
     assert rc == 0
     assert (smoke_out / "runs" / "torus__gn__s0.json").stat().st_mtime_ns == before
+    assert "already in" in capsys.readouterr().err
+
+
+def test_resume_reruns_runs_of_the_other_sdf_evaluation(smoke_out, tmp_path, capsys):
+    import shutil
+
+    out = tmp_path / "out"
+    shutil.copytree(smoke_out, out)
+    other = next(e for e in ("grid", "network") if e != defaults.SDF_EVAL)
+    argv = ["--profile", "smoke", "--scenes", "builtin:torus", "--methods", "gn",
+            "--out", str(out), "--resume", "--sdf-eval", other]  # fmt: skip
+    assert bench.bench_main(argv) == 0
+    assert "already in" not in capsys.readouterr().err  # not mixed with the finished run
+    rec = json.loads((out / "runs" / "torus__gn__s0.json").read_text())
+    assert rec["sdf_eval"] == other and rec["status"] != "failed"
+    assert bench.bench_main(argv) == 0  # now it is there
     assert "already in" in capsys.readouterr().err
 
 

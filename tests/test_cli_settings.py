@@ -3,13 +3,15 @@ config that the run records (issue 10: ``--kernel`` was parsed and then ignored)
 
 import argparse
 import dataclasses
+from types import SimpleNamespace
 
 import pytest
 
 from app import bench, cli, defaults
 from tsvec_core import PlanConfig
 
-# Options of `tsvec plan` that are not PlanConfig settings (the scene, the problem, files).
+# Options of `tsvec plan` that are not PlanConfig settings (the scene, the problem, files); the
+# problem's settings (cli.PLAN_PROBLEM_OPTIONS) have their own tests below.
 NOT_SETTINGS = {
     "help",
     "scene",
@@ -20,6 +22,7 @@ NOT_SETTINGS = {
     "method",
     "preset",
     "steps",
+    "sdf_eval",
     "weights",
     "out",
     "all_particles",
@@ -81,6 +84,70 @@ def test_plan_kernel_option_reaches_the_stein_parameters():
         args = cli.plan_parser().parse_args(["--scene", "pot", "--kernel", kernel])
         cfg = defaults.plan_config(args.method, args.preset, **cli.plan_overrides(args))
         assert method_spec(cfg.method).params(cfg.validated()).kernel == kernel
+
+
+def test_every_plan_problem_option_is_a_make_problem_keyword():
+    import inspect
+
+    from tsvec_core import make_problem
+
+    keywords = set(inspect.signature(make_problem).parameters)
+    dests = {a.dest for a in cli.plan_parser()._actions}
+    assert set(cli.PLAN_PROBLEM_OPTIONS) <= dests
+    assert set(cli.PLAN_PROBLEM_OPTIONS.values()) <= keywords
+
+
+def test_plan_sdf_eval_default_is_the_apps():
+    args = cli.plan_parser().parse_args(["--scene", "pot"])
+    assert cli.problem_overrides(args) == {"sdf_eval": defaults.SDF_EVAL}
+
+
+@pytest.mark.parametrize("sdf_eval", ["grid", "network"])
+def test_plan_sdf_eval_reaches_the_problem_and_the_recorded_config(sdf_eval, monkeypatch, tmp_path):
+    """``--sdf-eval`` reaches ``scene_problem`` (-> make_problem) and the file's "config"."""
+    import numpy as np
+
+    import app.scenes
+    from tsvec_core import SDF_EVALS, TsvecInputError
+
+    assert sdf_eval in SDF_EVALS
+    seen = {}
+
+    def scene_problem(scene, **kw):
+        seen.update(kw)
+        raise TsvecInputError("stop here: the test checks the arguments only")
+
+    monkeypatch.setattr(app.scenes, "resolve_scene", lambda *a, **kw: SimpleNamespace())
+    monkeypatch.setattr(app.scenes, "scene_problem", scene_problem)
+    argv = ["--scene", "pot", "--quiet", "--sdf-eval", sdf_eval]
+    assert cli.plan_main(argv) == 2
+    assert seen["sdf_eval"] == sdf_eval
+    # The file `--out` writes: the PlanConfig and the problem's settings.
+    args = cli.plan_parser().parse_args(argv)
+    cfg = defaults.plan_config(args.method, args.preset).validated()
+    poses = np.tile([1.0, 0, 0, 0, 0, 0, 0], (4, 1))
+    result = SimpleNamespace(best_poses=poses, particles=poses[None], method=cfg.method,
+                             config=cfg, metrics={"V": 1.0})  # fmt: skip
+    scene = SimpleNamespace(offset=np.zeros(3), scale=1.0, units="m", name="pot", sha256="x",
+                            poses_to_mesh=lambda X: X)  # fmt: skip
+    traj = cli.plan_trajectory(result, scene, args)
+    assert traj.config["sdf_eval"] == sdf_eval and traj.config["method"] == cfg.method
+    from tsvec_core import load_trajectory, save_trajectory
+
+    back = load_trajectory(save_trajectory(tmp_path / "t.json", traj))
+    assert back.config["sdf_eval"] == sdf_eval
+
+
+def test_bench_sdf_eval_reaches_the_run_record():
+    """``tsvec bench --sdf-eval`` (default the app's) reaches the scene's problem and every
+    record (``PreparedScene.info``); the smoke run in test_bench.py checks it end to end."""
+    from app.bench import PreparedScene
+
+    assert bench.build_parser().parse_args([]).sdf_eval == defaults.SDF_EVAL
+    args = bench.build_parser().parse_args(["--sdf-eval", "network"])
+    prep = PreparedScene(name="pot", scene=SimpleNamespace(n_points=3, n_eig=2), sdf=None,
+                         steps=5, prep_s=0.0, sdf_mean_abs=0.0, sdf_eval=args.sdf_eval)  # fmt: skip
+    assert prep.info()["sdf_eval"] == "network"
 
 
 BENCH_SETTINGS = {

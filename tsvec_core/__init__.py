@@ -32,6 +32,7 @@ from ._plan import PlanConfig as PlanConfig
 from ._plan import PlanResult as PlanResult
 from ._plan import Snapshot as Snapshot
 from ._plan import plan as plan
+from ._problem import SDF_EVALS as SDF_EVALS
 from ._problem import Problem as Problem
 from ._problem import Weights as Weights
 from ._problem import farthest_roi_pair as farthest_roi_pair

@@ -11,6 +11,7 @@ from typing import Any
 
 from app import defaults
 from app.scenes import data_dir_help, scene_label
+from tsvec_core import SDF_EVALS
 
 from ._entries import METHOD_ORDER, SINGLE
 from ._profiles import PROFILES, Profile, run_config
@@ -30,10 +31,14 @@ def run_bench(
     resume: bool = False,
     overrides: dict[str, Any] | None = None,
     steps: int | None = None,
+    sdf_eval: str = defaults.SDF_EVAL,
     stream=None,
     ray: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every missing (scene, method, seed), write all outputs, return the run records.
+
+    ``sdf_eval``: how the energy evaluates the SDF (``tsvec_core.SDF_EVALS``), recorded in
+    every run; ``resume`` keeps only the runs made with the same one.
 
     ``ray``: None runs in this process; a dict runs every run as a Ray task
     (:func:`app.bench_ray.run_on_ray` keyword arguments: address, workers, cpus_per_run, ...).
@@ -58,11 +63,12 @@ def run_bench(
 
     todo = [(s, m, k) for s in scenes for m in methods for k in seeds_of(m)]
     if resume:
-        # A run that failed on a Ray worker (status "failed") is run again.
+        # A run that failed on a Ray worker (status "failed") is run again, and so is one made
+        # with the other SDF evaluation (its energies and times are not comparable).
         have = {
             run_key(r["scene"], r["method"], r["seed"])
             for r in load_records(out)
-            if r.get("status") != "failed"
+            if r.get("status") != "failed" and r.get("sdf_eval") == sdf_eval
         }
         skipped = [x for x in todo if run_key(*x) in have]
         todo = [x for x in todo if run_key(*x) not in have]
@@ -81,18 +87,26 @@ def run_bench(
             steps=T,
             data_dir=data_dir,
             stream=stream,
+            sdf_eval=sdf_eval,
             **ray,
         )
     else:
         _run_in_process(
-            todo, configs, profile=profile, out=out, steps=T, data_dir=data_dir, stream=stream
+            todo,
+            configs,
+            profile=profile,
+            out=out,
+            steps=T,
+            data_dir=data_dir,
+            stream=stream,
+            sdf_eval=sdf_eval,
         )
     records = load_records(out)
     write_outputs(out, records, profile=profile, scenes=scenes, data_dir=data_dir, stream=stream)
     return records
 
 
-def _run_in_process(todo, configs, *, profile, out, steps, data_dir, stream) -> None:
+def _run_in_process(todo, configs, *, profile, out, steps, data_dir, stream, sdf_eval) -> None:
     """The default executor: scene by scene, one run after the other, in this process."""
     progress = Progress(todo, profile.estimate_s, stream)
     by_scene: dict[str, list[tuple[str, str, int]]] = {}
@@ -100,7 +114,9 @@ def _run_in_process(todo, configs, *, profile, out, steps, data_dir, stream) -> 
         by_scene.setdefault(x[0], []).append(x)
     compiled: set[tuple[str, str]] = set()
     for scene_name, runs in by_scene.items():
-        prep = prepare_bench_scene(scene_name, profile=profile, steps=steps, data_dir=data_dir)
+        prep = prepare_bench_scene(
+            scene_name, profile=profile, steps=steps, data_dir=data_dir, sdf_eval=sdf_eval
+        )
         stream.write(prep.summary_line())
         save_cloud(out / "scenes" / f"{scene_label(scene_name)}.npz", prep.scene)
         for key in runs:
@@ -165,6 +181,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output folder (default: bench_out/<profile>)")
     p.add_argument("--resume", action="store_true", help="keep finished runs found in --out")
     p.add_argument("--steps", type=int, help="override the horizon T")
+    p.add_argument(
+        "--sdf-eval",
+        choices=SDF_EVALS,
+        default=defaults.SDF_EVAL,
+        help="how the energy evaluates the neural SDF: grid (its 128³ tricubic fit, 5-7x "
+        "cheaper per waypoint) or network (the MLP itself); recorded in every run, and "
+        f"--resume keeps only runs made with the same one (default: {defaults.SDF_EVAL})",
+    )
     p.add_argument("--particles", type=int, help="override N of the particle methods")
     p.add_argument("--iters", type=int, help="override the iteration cap of every method")
     p.add_argument(
@@ -245,6 +269,7 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
             resume=args.resume,
             overrides=bench_overrides(args),
             steps=args.steps,
+            sdf_eval=args.sdf_eval,
             ray=bench_ray.options_from_args(args),
         )
     except TsvecInputError as e:

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from app import defaults
 from app.scenes import scene_label
 
 from ._entries import SINGLE
@@ -85,6 +86,7 @@ CSV_FIELDS = (
     "n_points",
     "n_eig",
     "steps",
+    "sdf_eval",
     "kernel_length",
     "step",
     "compile_s",
@@ -93,7 +95,8 @@ CSV_FIELDS = (
 
 @dataclasses.dataclass
 class PreparedScene:
-    """A benchmark scene ready to plan on: the scene, its SDF and the problem for horizon T.
+    """A benchmark scene ready to plan on: the scene, its SDF and the problem for horizon T
+    (its SDF evaluated as ``sdf_eval``, one of ``tsvec_core.SDF_EVALS``).
 
     Prepared once per scene and shared by all its runs (in this process, or through Ray's
     object store for ``--ray``). Pickling keeps numpy arrays only: the SDF parameters are
@@ -107,6 +110,7 @@ class PreparedScene:
     steps: int
     prep_s: float
     sdf_mean_abs: float
+    sdf_eval: str = defaults.SDF_EVAL
     _problem: Any = dataclasses.field(default=None, repr=False, compare=False)
 
     def __getstate__(self) -> dict[str, Any]:
@@ -125,7 +129,9 @@ class PreparedScene:
         if self._problem is None:
             from tsvec_core import Weights, make_problem
 
-            self._problem = make_problem(self.scene, self.sdf, steps=self.steps, weights=Weights())
+            self._problem = make_problem(
+                self.scene, self.sdf, steps=self.steps, weights=Weights(), sdf_eval=self.sdf_eval
+            )
         return self._problem
 
     def info(self) -> dict[str, Any]:
@@ -135,6 +141,7 @@ class PreparedScene:
             "n_points": s.n_points,
             "n_eig": s.n_eig,
             "steps": self.steps,
+            "sdf_eval": self.sdf_eval,
             "prep_s": self.prep_s,
         }
 
@@ -142,14 +149,21 @@ class PreparedScene:
         s = self.scene
         return (
             f"scene {self.name}: {s.n_points} points, {s.n_eig} modes, T={self.steps}, "
+            f"SDF {self.sdf_eval}, "
             f"prepared in {self.prep_s:.1f} s (SDF |f| {self.sdf_mean_abs:.2e})\n"
         )
 
 
 def prepare_bench_scene(
-    scene_name: str, *, profile: Profile, steps: int, data_dir: str | None = None
+    scene_name: str,
+    *,
+    profile: Profile,
+    steps: int,
+    data_dir: str | None = None,
+    sdf_eval: str = defaults.SDF_EVAL,
 ) -> PreparedScene:
-    """Scene (points, ROI, basis), SDF and problem of one benchmark scene (disk-cached)."""
+    """Scene (points, ROI, basis), SDF and problem of one benchmark scene (disk-cached);
+    ``sdf_eval``: how the energy evaluates the SDF (``tsvec_core.SDF_EVALS``)."""
     from app.scenes import resolve_scene, scene_problem
     from tsvec_core import SceneConfig, SdfConfig, Weights
 
@@ -161,7 +175,11 @@ def prepare_bench_scene(
         say=lambda line: print(line, file=sys.stderr),  # which scene a bare name picked
     )
     problem, sdf, sdf_report = scene_problem(
-        scene, steps=steps, weights=Weights(), sdf_config=SdfConfig(**profile.sdf_config)
+        scene,
+        steps=steps,
+        weights=Weights(),
+        sdf_config=SdfConfig(**profile.sdf_config),
+        sdf_eval=sdf_eval,
     )
     return PreparedScene(
         name=scene_name,
@@ -170,6 +188,7 @@ def prepare_bench_scene(
         steps=steps,
         prep_s=time.perf_counter() - t_prep,
         sdf_mean_abs=float(sdf_report.mean_abs_surface),
+        sdf_eval=sdf_eval,
         _problem=problem,
     )
 
