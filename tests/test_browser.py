@@ -281,7 +281,7 @@ def test_studio_in_browser(studio):
             body = lambda: page.evaluate("() => document.body.innerText")  # noqa: E731
             assert "Preset: custom" in body()  # the test's small settings are no preset
             page.get_by_role("button", name="Fast (CPU)", exact=True).click()
-            _wait(lambda: "Preset: Fast (CPU) for tsvec" in body(), 20, "the preset line")
+            _wait(lambda: "Preset: Fast (CPU) for TSVEC" in body(), 20, "the preset line")
             particles = page.get_by_label("Particles", exact=True)
             particles.fill(str(int(studio.ui.n_particles.value) + 1))
             particles.press("Tab")

@@ -283,6 +283,7 @@ def test_plan_parameters_are_refused(studio):
             bad.append((k, dict(weights=dataclasses.replace(base.weights, **{k: v}))))
     bad.append(("n_particles × steps", dict(n_particles=512, steps=2000)))
     bad.append(("method", dict(method="magic")))
+    bad.append(("SDF evaluation", dict(sdf_eval="exact")))
     bad.append(("ROI", dict(roi=np.zeros(7, np.float32))))
     bad.append(("empty", dict(roi=np.zeros_like(base.roi))))
     n_runs = len(studio.session.runs)

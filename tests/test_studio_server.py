@@ -370,3 +370,58 @@ def test_studio_is_the_hosts_interface(studio):
     assert studio.sync() and seen == ["+z"]
     studio.ui.up_dd.value = "+y"
     assert studio.sync() and seen == ["+z", "+y"]
+
+
+def test_sdf_evaluation_choice_reaches_the_problem_and_the_saved_config(
+    studio, fake_plan, monkeypatch
+):
+    import tsvec_core
+    from app import defaults
+
+    seen: list[str] = []
+    real = tsvec_core.make_problem
+
+    def spy(*a, **kw):
+        seen.append(kw["sdf_eval"])
+        return real(*a, **kw)
+
+    monkeypatch.setattr(tsvec_core, "make_problem", spy)  # jobs.py imports it at call time
+    _paint_top(studio)
+    assert studio.ui.sdf_eval_dd.value == defaults.SDF_EVAL
+    studio.ui.sdf_eval_dd.value = "network"
+    try:
+        fake_plan(chunks=2, dt=0.0)
+        n_saved = len(studio.results.list())
+        studio.planner.submit_plan(studio.planner.plan_request().replace(steps=12))
+        assert studio.wait_idle(30)
+        assert seen == ["network"]
+        run = studio.selected_run()
+        assert run.request.sdf_eval == "network"
+        _wait(lambda: "SDF evaluation" in studio.ui.metrics_md.content, 10, "the run's metrics")
+        _wait(lambda: len(studio.results.list()) > n_saved, 20, "the run saved")
+        rid = studio.results.list()[-1]["id"]
+        doc = json.loads(studio.results.file_path(rid, "config.json").read_text())
+        assert doc["request"]["sdf_eval"] == "network"
+    finally:
+        studio.ui.sdf_eval_dd.value = defaults.SDF_EVAL
+
+
+def test_method_menu_shows_only_the_methods_settings(studio):
+    from tsvec_core import METHODS
+
+    ui = studio.ui
+    stein = (ui.kernel, ui.step, ui.variant_dd)
+    method, numbers = ui.method_dd.value, {k: h.value for k, h in ui.plan_numbers().items()}
+    try:
+        for m, spec in METHODS.items():
+            ui.method_dd.value = m
+            assert all(h.visible == spec.stein for h in stein), m
+            assert ui.n_particles.visible == spec.particles, m
+            assert ui.init_noise.visible == spec.particles, m
+            assert f"for {spec.label} —" in ui.preset_md.content, (m, ui.preset_md.content)
+    finally:
+        ui.method_dd.value = method
+        for k, v in numbers.items():
+            ui.plan_numbers()[k].value = v
+    assert METHODS[method].stein and METHODS[method].particles  # the fixture plans with tsvec
+    assert all(h.visible for h in (*stein, ui.n_particles, ui.init_noise))

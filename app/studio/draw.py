@@ -297,6 +297,7 @@ def run_markdown(run: Any, units: str, result_id: str | None, same_scene: bool) 
         "method": run.request.method,
         "particles × iterations": f"{cfg.n_particles} × {run.iterations}",
         "steps T": str(run.request.steps),
+        "SDF evaluation": str(run.request.sdf_eval),
         "time": f"{run.seconds:.1f} s",
     }
     text = f"**{run.label}** on {run.scene_name}\n\n" + metrics_table(run.metrics, units, extra)

@@ -26,6 +26,7 @@ from typing import Any
 
 import viser
 
+from app import defaults
 from tsvec_core import TsvecInputError
 
 from .viser_hooks import gui_input_handle, gui_update_message, send_to_client
@@ -145,7 +146,7 @@ def plan_field_rule(name: str, method: Callable[[], str]) -> Rule:
     def check(v: Any) -> None:
         if name in PlanConfig.__dataclass_fields__:
             m = method()
-            PlanConfig.fast(m if m in METHODS else "tsvec", **{name: v})
+            PlanConfig.fast(m if m in METHODS else defaults.METHOD, **{name: v})
 
     return Rule(integer=integer, lo=lo, hi=hi, check=check)
 

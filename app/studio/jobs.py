@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from app import defaults
 from tsvec_core import PlanConfig, PlanResult, TsvecInputError, Weights
 
 from .catalog import SceneSource
@@ -77,6 +78,8 @@ class PlanRequest:
         config: the core's settings (method, particles, iterations, step …).
         weights: the energy weights of the problem.
         steps: waypoints ``T`` of the problem (not a PlanConfig setting: ``make_problem``'s).
+        sdf_eval: how the problem evaluates the SDF (``make_problem``'s, one of
+            ``tsvec_core.SDF_EVALS``).
     """
 
     generation: int
@@ -84,6 +87,7 @@ class PlanRequest:
     config: PlanConfig
     weights: Weights
     steps: int
+    sdf_eval: str = defaults.SDF_EVAL
 
     @property
     def method(self) -> str:
@@ -362,11 +366,14 @@ def validate_request(req: PlanRequest, n_points: int) -> None:
     """Reject bad parameters with a message naming the parameter (before any JAX work): the
     studio's caps first, then the core's own check of the whole config (what the worker would
     run), so that nothing passes here and fails on the worker."""
-    from tsvec_core import METHODS, VARIANTS
+    from tsvec_core import SDF_EVALS, VARIANTS, method_spec
 
     cfg = req.config
-    if cfg.method not in METHODS:
-        raise TsvecInputError(f"method '{cfg.method}' is not one of {', '.join(METHODS)}")
+    method_spec(cfg.method)  # an unknown method: TsvecInputError listing the choices
+    if req.sdf_eval not in SDF_EVALS:
+        raise TsvecInputError(
+            f"SDF evaluation '{req.sdf_eval}' is not one of {', '.join(SDF_EVALS)}"
+        )
     if cfg.variant not in VARIANTS:
         raise TsvecInputError(f"update '{cfg.variant}' is not one of {', '.join(VARIANTS)}")
     for name, (lo, hi) in PLAN_PARAM_LIMITS.items():
@@ -432,7 +439,9 @@ def run_plan(
         raise TsvecInputError("the scene's SDF is not trained yet: wait for 'Scene ready'")
     scene = prepared.scene.with_roi(req.roi)
     ctx.progress("Building the problem…", 0.0)
-    problem = make_problem(scene, prepared.sdf, steps=int(req.steps), weights=req.weights)
+    problem = make_problem(
+        scene, prepared.sdf, steps=int(req.steps), weights=req.weights, sdf_eval=req.sdf_eval
+    )
     history: list[tuple[int, float]] = []
     t0 = time.monotonic()
     ctx.progress(f"Compiling / running {req.method}…", 0.0)
@@ -482,7 +491,9 @@ def warm_up(ctx: JobContext, prepared: PreparedScene, req: PlanRequest) -> float
     d = np.linalg.norm(pts - pts[0], axis=1)
     roi = (d <= np.quantile(d, 0.05)).astype(np.float32)
     scene = prepared.scene.with_roi(roi)
-    problem = make_problem(scene, prepared.sdf, steps=int(req.steps), weights=req.weights)
+    problem = make_problem(
+        scene, prepared.sdf, steps=int(req.steps), weights=req.weights, sdf_eval=req.sdf_eval
+    )
     # Two iterations: the chunk length is a traced value, so this compiles every program a
     # real run of the same shapes uses.
     cfg = dataclasses.replace(req.config, iters=2)

@@ -68,7 +68,7 @@ class Planner:
             raise TsvecInputError("no scene loaded yet")
         config, weights, steps = read_plan(self._ui)
         return PlanRequest(generation=gen, roi=editor.roi, config=config, weights=weights,
-                           steps=steps)  # fmt: skip
+                           steps=steps, sdf_eval=str(self._ui.sdf_eval_dd.value))  # fmt: skip
 
     def submit_plan(self, req: PlanRequest) -> int:
         """Queue a plan (latest wins: a running plan is cancelled at its next chunk)."""
@@ -114,7 +114,7 @@ class Planner:
             return
         cfg = req.config
         key = (len(p.scene.points), np.asarray(p.scene.evecs).shape[1], cfg.method,
-               cfg.n_particles, req.steps)  # fmt: skip
+               cfg.n_particles, req.steps, req.sdf_eval)  # fmt: skip
         if self._session.warm_key == key:
             return
 

@@ -343,7 +343,7 @@ _jsonable = to_jsonable
 
 
 # ---- studio runs <-> result folders ----------------------------------------------------------
-REQUEST_FIELDS = (  # config.json "request": these PlanConfig fields, then steps and weights
+REQUEST_FIELDS = (  # config.json "request": these PlanConfig fields, then steps, sdf_eval, weights
     "method",
     "n_particles",
     "iters",
@@ -359,7 +359,9 @@ def request_document(req: Any) -> dict[str, Any]:
     """config.json's ``request`` of a :class:`~app.studio.jobs.PlanRequest` (the format that
     :func:`restore_run` reads back)."""
     doc = {k: getattr(req.config, k) for k in REQUEST_FIELDS}
-    doc.update(steps=int(req.steps), weights=dataclasses.asdict(req.weights))
+    doc.update(
+        steps=int(req.steps), sdf_eval=str(req.sdf_eval), weights=dataclasses.asdict(req.weights)
+    )
     return doc
 
 
@@ -375,8 +377,10 @@ def request_from_document(doc: dict[str, Any], roi: np.ndarray, variant: str) ->
     method = fields.pop("method")
     config = dataclasses.replace(PlanConfig.fast(method), variant=variant, **fields)
     weights = Weights(**{str(k): float(v) for k, v in dict(doc["weights"]).items()})
+    # Results saved before the SDF evaluation was a choice were planned on the network.
     return PlanRequest(generation=-1, roi=roi, config=config, weights=weights,
-                       steps=int(doc["steps"]))  # fmt: skip
+                       steps=int(doc["steps"]),
+                       sdf_eval=str(doc.get("sdf_eval", "network")))  # fmt: skip
 
 
 def run_files(run: Any, scene: Any, source: Any = None) -> tuple[dict[str, bytes], dict[str, Any]]:

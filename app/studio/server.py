@@ -41,7 +41,7 @@ import numpy as np
 import viser
 
 from app import defaults
-from tsvec_core import TsvecInputError
+from tsvec_core import METHODS, TsvecInputError
 
 from . import render
 from .access import AccessPolicy
@@ -63,7 +63,7 @@ from .results import ResultStore
 from .scenes import SceneDesk
 from .session import Session
 from .tabs import ActiveTabs
-from .ui import PRESET_LABELS, Presets, build_ui
+from .ui import PRESET_LABELS, Presets, build_ui, show_method_settings
 from .uploads import UploadShelf
 from .views import Views
 from .viser_hooks import gated_serve, install_gui_gate, limit_uploads
@@ -329,8 +329,8 @@ class Studio:
         ui.up_dd.on_update(g("View")(lambda e: mark("up")))
         for h in (ui.show_mesh, ui.show_points, ui.point_size):
             h.on_update(g("View")(lambda e: mark("geometry")))
-        # A new method gets the values of the preset chosen last (the default one at start).
-        ui.method_dd.on_update(g("Method")(lambda e: self.presets.apply(self.presets.chosen)))
+        ui.method_dd.on_update(g("Method")(self._on_method))
+        show_method_settings(ui, str(ui.method_dd.value))  # the start-up method's settings
         ui.preset.on_click(g("Preset")(self._on_preset))
         for h in ui.plan_numbers().values():
             h.on_update(g("Plan")(lambda e: self.presets.update_line()))
@@ -372,11 +372,16 @@ class Studio:
     def _on_tab_change(self, client: Any, label: str) -> None:
         self.pump.post(("tab", client, label))
 
+    def _on_method(self, event) -> None:
+        # A new method gets the values of the preset chosen last (the default one at start).
+        self.presets.apply(self.presets.chosen)
+        show_method_settings(self.ui, str(self.ui.method_dd.value))
+
     def _on_preset(self, event) -> None:
         which = self.presets.by_label(self.ui.preset.value)
         if not self.presets.apply(which):
             self.notify("Preset", f"The {PRESET_LABELS[which]} values for "
-                        f"{self.ui.method_dd.value} are already set.",
+                        f"{METHODS[self.ui.method_dd.value].label} are already set.",
                         client=getattr(event, "client", None))  # fmt: skip
 
     # ================================================================== worker events =========

@@ -4,7 +4,8 @@
 an optional extra tab, the Robot tab) and wires nothing: the studio attaches its callbacks
 (app/studio/server.py). :class:`Presets` fills the Plan tab from ``app.defaults`` and keeps the
 preset line under its buttons honest. :func:`read_plan` turns the Plan tab into the core's
-config. The methods the Method menu offers are listed here only (:data:`METHOD_CHOICES`).
+config; :func:`show_method_settings` shows the settings the chosen method reads. The methods
+the Method menu offers are listed here only (:data:`METHOD_CHOICES`).
 """
 
 from __future__ import annotations
@@ -16,13 +17,14 @@ import numpy as np
 import viser
 
 from app import defaults
-from tsvec_core import METHODS, PLAN_BOUNDS, VARIANTS, PlanConfig, Weights
+from tsvec_core import METHODS, PLAN_BOUNDS, SDF_EVALS, VARIANTS, PlanConfig, Weights
 
 from . import draw
 from .catalog import UNITS
 from .jobs import PLAN_PARAM_LIMITS
 
 METHOD_CHOICES = tuple(METHODS)  # the Method menu, in the core's order
+METHOD_HINT = "; ".join(f"{m}: {spec.label}, {spec.summary}" for m, spec in METHODS.items())
 UP_AXES = ("+y", "+z", "+x", "-y", "-z", "-x")
 TRAJECTORY_FORMATS = ("json", "csv", "npz")
 MIN_SIZE, MAX_SIZE = 1e-9, 1e6  # "Longest side" in the scene's units (1e6 m = 1000 km)
@@ -78,6 +80,7 @@ class StudioUI:
     seed: Any
     weights: dict[str, Any]
     variant_dd: Any
+    sdf_eval_dd: Any
     init_noise: Any
     report_every: Any
     plan_btn: Any
@@ -182,7 +185,9 @@ def build_ui(
 
     w0 = Weights()
     with tabs.add_tab("Plan", viser.Icon.ROUTE):
-        h["method_dd"] = gui.add_dropdown("Method", METHOD_CHOICES, initial_value="tsvec")
+        h["method_dd"] = gui.add_dropdown(
+            "Method", METHOD_CHOICES, initial_value=defaults.METHOD, hint=METHOD_HINT
+        )
         h["preset"] = gui.add_button_group("Preset", tuple(PRESET_LABELS.values()))
         h["preset_md"] = gui.add_markdown("")
 
@@ -208,6 +213,13 @@ def build_ui(
                 initial_value="robust",
                 hint="robust: step control, Gauss-Newton polish and a stopping rule "
                 "(converges); paper: the paper's literal update, run to the iteration cap",
+            )
+            h["sdf_eval_dd"] = gui.add_dropdown(
+                "SDF evaluation",
+                SDF_EVALS,
+                initial_value=defaults.SDF_EVAL,
+                hint="grid: the neural SDF's 128³ tricubic fit (5-7x cheaper per waypoint); "
+                "network: the network itself",
             )
             h["init_noise"] = gui.add_number("Init noise", 0.005, **lim("init_noise"), step=0.001)
             h["report_every"] = gui.add_number(
@@ -262,6 +274,16 @@ def read_plan(ui: StudioUI) -> tuple[PlanConfig, Weights, int]:
     config = PlanConfig.fast(str(ui.method_dd.value), variant=str(ui.variant_dd.value), **fields)
     weights = Weights(**{k: float(h.value) for k, h in ui.weights.items()})
     return config, weights, int(n["steps"].value)
+
+
+def show_method_settings(ui: StudioUI, method: str) -> None:
+    """Show only the Plan-tab settings the method reads: the kernel, step and update rule of
+    the Stein methods, the particles and their initial noise of the particle methods."""
+    spec = METHODS[method]
+    for h in (ui.kernel, ui.step, ui.variant_dd):
+        h.visible = spec.stein
+    for h in (ui.n_particles, ui.init_noise):
+        h.visible = spec.particles
 
 
 def same_value(a: Any, b: Any) -> bool:
@@ -336,7 +358,8 @@ class Presets:
         if not edited:
             n = want.get("n_particles", "–")
             text = (
-                f"Preset: **{label}** for {method} — {n} particle{'' if n == 1 else 's'} · "
+                f"Preset: **{label}** for {METHODS[method].label} — "
+                f"{n} particle{'' if n == 1 else 's'} · "
                 f"{want.get('iters', '–')} iterations · T = {want['steps']}"
             )
         else:
