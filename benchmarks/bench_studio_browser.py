@@ -101,11 +101,16 @@ def main() -> int:
             shown: list[float] = []
             t_plan = time.monotonic()
             page.get_by_role("button", name="Plan", exact=True).click()
+            t_first = None  # the first live snapshot (particles and best V) in the browser
             while len(studio.session.runs) == n_runs and time.monotonic() - t_plan < 900:
                 txt = page.evaluate("() => document.body.innerText")
                 shown += [float(v) for v in re.findall(r"best V = ([0-9.eE+-]+)", txt)]
-                time.sleep(0.5)
+                if shown and t_first is None:
+                    t_first = time.monotonic() - t_plan
+                time.sleep(0.2)
             wall = time.monotonic() - t_plan
+            if t_first is not None:
+                print(f"first particles shown {t_first:.1f} s after Plan")
             run = studio.session.runs[-1]
             page.screenshot(path=str(shots / "result.png"))
             m = run.metrics

@@ -169,12 +169,14 @@ def make_problem(
     footprint_sigma: float | None = None,
     sdf_eval: str = "grid",
     sdf_grid_resolution: int | None = None,
+    cache_dir: Any = None,
 ) -> Problem:
     """Problem for a prepared scene (``tsvec_core.Scene``) and a trained neural SDF model.
 
     ``sdf_eval`` (one of :data:`SDF_EVALS`) chooses how the energy evaluates the SDF;
     ``sdf_grid_resolution`` the grid's nodes per axis (None: ``_sdf_grid.DEFAULT_RESOLUTION``).
-    The grid is built once per SDF and kept (in memory and beside the SDF cache).
+    The grid is built once per SDF and kept in memory and in ``cache_dir`` (None: the SDF
+    cache folder, ``$TSVEC_CACHE_DIR`` or ``~/.cache/tsvec``).
     """
     from ._sdf import sdf_value
     from ._sdf_grid import DEFAULT_RESOLUTION, grid_sdf_value, sdf_grid
@@ -185,7 +187,7 @@ def make_problem(
         raise TsvecInputError(f"sdf_eval {sdf_eval!r} must be one of {', '.join(SDF_EVALS)}")
     if sdf_eval == "grid":
         res = DEFAULT_RESOLUTION if sdf_grid_resolution is None else int(sdf_grid_resolution)
-        sdf_params, sdf_fn = sdf_grid(sdf, resolution=res), grid_sdf_value
+        sdf_params, sdf_fn = sdf_grid(sdf, resolution=res, cache_dir=cache_dir), grid_sdf_value
     else:
         sdf_params, sdf_fn = sdf, sdf_value
     return problem_from_arrays(
