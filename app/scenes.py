@@ -400,7 +400,13 @@ def scene_problem(
     sdf, report = scene_sdf(scene, sdf_config, cache_dir)
     T = int(steps) if steps is not None else defaults.steps()
     problem = make_problem(
-        scene, sdf, steps=T, weights=weights, footprint_sigma=footprint_sigma, sdf_eval=sdf_eval
+        scene,
+        sdf,
+        steps=T,
+        weights=weights,
+        footprint_sigma=footprint_sigma,
+        sdf_eval=sdf_eval,
+        cache_dir=cache_dir,  # the SDF grid beside its SDF
     )
     return problem, sdf, report
 
