@@ -35,10 +35,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from app.studio.guard import callback_guard
 from tsvec_core import TsvecInputError
 
 from . import _tab_jobs as jobs
-from ._guard import callback_guard
 from ._placement import Placement
 from ._reach import PlacementSuggestion, ReachReport
 from ._reachmap import reach_map

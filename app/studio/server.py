@@ -26,7 +26,6 @@ stay.
 
 from __future__ import annotations
 
-import functools
 import logging
 import os
 import re
@@ -41,7 +40,7 @@ import numpy as np
 import viser
 
 from app import defaults
-from tsvec_core import METHODS, TsvecInputError
+from tsvec_core import METHODS
 
 from . import render
 from .access import AccessPolicy
@@ -52,6 +51,7 @@ from .catalog import (
 )
 from .fields import Rule, ValueGate, plan_field_rule, scene_field_rule, weight_rule
 from .gate import HttpGate
+from .guard import callback_guard
 from .jobs import (
     PreparedScene,
     RunRecord,
@@ -306,22 +306,8 @@ class Studio:
     # ================================================================== GUI wiring ============
     def _guard(self, what: str) -> Callable:
         """Decorator for GUI callbacks: any exception becomes a notification to that client."""
-
-        def deco(fn: Callable) -> Callable:
-            @functools.wraps(fn)
-            def wrapped(event=None, *a, **kw):
-                client = getattr(event, "client", None)
-                try:
-                    return fn(event, *a, **kw)
-                except TsvecInputError as e:
-                    self.notify(what, str(e), error=True, client=client)
-                except Exception as e:
-                    log.error("%s failed:\n%s", what, traceback.format_exc())
-                    self.notify(what, describe_exception(e), error=True, client=client)
-
-            return wrapped
-
-        return deco
+        # notify looked up at call time (tests and plug-ins may wrap it after wiring)
+        return callback_guard(lambda *a, **kw: self.notify(*a, **kw), what)
 
     def _wire(self) -> None:
         g, ui, mark = self._guard, self.ui, self.pump.mark

@@ -15,8 +15,9 @@ import traceback
 from collections.abc import Callable
 from typing import Any
 
-from app.studio.worker import describe_exception
 from tsvec_core import TsvecInputError
+
+from .worker import describe_exception
 
 log = logging.getLogger("tsvec.gui")
 
