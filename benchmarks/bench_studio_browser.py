@@ -49,8 +49,11 @@ def main() -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from _chromium import launch  # the tests' one way to start Debian's chromium
 
+    from app import defaults
     from app.studio.painting import CameraView
     from app.studio.server import Studio, StudioOptions
+
+    defaults.enable_jax_cache()  # as `tsvec serve` does
 
     shots = Path(a.shots)
     shots.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,37 @@
+"""How long the studio takes to be ready to plan on the default scene (the pot).
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_studio_start.py [--cold]
+
+Prints the seconds from start until the scene is ready (prepared, SDF and its grid loaded or
+built) and until the JIT warm-up is done (the first plan then starts without compiling), with
+the persistent XLA cache on as `tsvec serve` has it. ``--cold``: empty scene, SDF and XLA
+caches (a fresh machine); default: the caches as they are (a warm start).
+"""
+
+import os
+import sys
+import tempfile
+import time
+
+if "--cold" in sys.argv:
+    cold = tempfile.mkdtemp(prefix="tsvec-cold-")
+    os.environ["TSVEC_CACHE_DIR"] = cold
+    os.environ["TSVEC_JAX_CACHE"] = os.path.join(cold, "jax")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+t0 = time.monotonic()
+from app import defaults  # noqa: E402
+from app.studio.server import Studio, StudioOptions  # noqa: E402
+
+defaults.enable_jax_cache()
+studio = Studio(StudioOptions(data_dir=tempfile.mkdtemp(prefix="tsvec-cold-data-"), port=0))
+studio.wait_scene_ready(900)
+t_scene = time.monotonic() - t0
+while studio.session.warm_seconds is None and time.monotonic() - t0 < 900:
+    time.sleep(0.5)
+kind = "cold" if "--cold" in sys.argv else "warm"
+print(
+    f"{kind}: scene ready {t_scene:.1f} s, JIT warm {time.monotonic() - t0:.1f} s after start "
+    f"(warm-up itself {studio.session.warm_seconds} s), load {os.getloadavg()[0]:.1f}",
+    flush=True,
+)
+studio.close()
