@@ -15,8 +15,9 @@ with (Barfoot, *State Estimation for Robotics*, §7.1.5)
 Why not ``jaxlie.SE3.jlog``: its coefficients are evaluated in closed form down to
 ``θ² = 1e-5`` and lose ~3 digits to cancellation in float32 around θ ≈ 3e-3 rad (measured error
 1.5e-3 against autodiff), which is exactly the rotation between consecutive waypoints of a
-smooth trajectory. Here every coefficient switches to its Taylor series below ``θ = 0.5``
-(truncation error < 1e-7 there), so the result is float32-accurate for every θ < π.
+smooth trajectory. Here every coefficient (:func:`log_coefficients`, shared with the Stein
+kernel) switches to its Taylor series below ``θ = 0.5`` (truncation error < 1e-7 there), so the
+result is float32-accurate for every θ < π.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ def _skew(v: jax.Array) -> jax.Array:
     )
 
 
-def _coefficients(theta: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+def log_coefficients(theta: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """``a₁, a₂, a₃, b`` of the module docstring, series below ``_SERIES_BELOW``."""
     t2 = theta * theta
     small = theta < _SERIES_BELOW
@@ -64,7 +65,7 @@ def se3_jl_inv(xi: jax.Array) -> jax.Array:
     """``J_l⁻¹(ξ)`` (…, 6, 6) for tangents ``ξ = (ρ, φ)`` (…, 6); see the module docstring."""
     rho, phi = xi[..., :3], xi[..., 3:]
     theta = jnp.sqrt(jnp.sum(phi * phi, axis=-1))
-    a1, a2, a3, b = (x[..., None, None] for x in _coefficients(theta))
+    a1, a2, a3, b = (x[..., None, None] for x in log_coefficients(theta))
     P, R = _skew(phi), _skew(rho)
     PP = P @ P
     PR, RP = P @ R, R @ P

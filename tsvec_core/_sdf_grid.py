@@ -48,10 +48,6 @@ class SdfGrid:
     lo: jax.Array
     hi: jax.Array
 
-    @property
-    def resolution(self) -> int:
-        return int(self.coeffs.shape[0])
-
 
 def _bspline_weights(t: jax.Array) -> jax.Array:
     """Uniform cubic B-spline weights (…, 4) of nodes i−1 … i+2 at fraction ``t`` ∈ [0, 1)."""

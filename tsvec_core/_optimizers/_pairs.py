@@ -27,7 +27,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .._lie_jacobians import _coefficients
+from .._lie_jacobians import log_coefficients
 
 Vec = tuple[jax.Array, jax.Array, jax.Array]
 
@@ -78,7 +78,7 @@ def relative_log(Xj: jax.Array, Xs: jax.Array):
     theta = 2.0 * jnp.arctan2(n, w)
     factor = jnp.where(small, 2.0 / w - (2.0 / 3.0) * n * n / (w * w * w), theta / n_safe)
     phi = (factor * u[0], factor * u[1], factor * u[2])
-    coef = _coefficients(theta)
+    coef = log_coefficients(theta)
     rho = _jinv_apply(phi, coef[3], p)
     return (w, u, p), (rho, phi, theta, coef)
 
