@@ -207,7 +207,12 @@ def _prepare_task(
 def _run_task(prep: bench.PreparedScene, key: Key, cfg, tracker, jax_cache: str | None):
     """One run on a worker: plan and return its :class:`app.bench.RunOutput` (writes nothing)."""
     where = _worker_setup(jax_cache)
-    tracker.started.remote(key, where)
+    # Wait for the tracker to have recorded the attempt: a fire-and-forget call from a task that
+    # then fails at once may not have arrived when the driver reads the attempts (a flaky
+    # "attempts 0" under load).
+    import ray
+
+    ray.get(tracker.started.remote(key, where), timeout=60.0)
 
     def on_progress(snap) -> None:
         tracker.update.remote(key, int(snap.iteration), int(snap.total), float(np.min(snap.V)))
@@ -428,7 +433,7 @@ def _run_ready(ray, ref, key: Key, cfg, scene_info, tracker, out: Path, progress
     except ray.exceptions.RayError as e:
         rec = failed_record(key, cfg, _short(e), scene_info.get(key[0]))
         try:
-            state = ray.get(tracker.snapshot.remote(), timeout=10.0).get(key, {})
+            state = ray.get(tracker.snapshot.remote(), timeout=60.0).get(key, {})
         except ray.exceptions.RayError:
             state = {}
         # 0: it never started (its scene's preparation failed).
