@@ -76,10 +76,10 @@ def main() -> int:
     prm = method_spec("tsvec").params(cfg)
     lin = jax.jit(lambda X: _common.batched_linearize(problem, X))(X)
     g = jax.vmap(E.gradient)(lin)
-    band, U = jax.vmap(E.gn_band)(lin), jax.vmap(E.lowrank_factor)(lin)
+    band, U = jax.vmap(E.gn_band)(lin), lin.J_ergodic
     tm(
-        "gradient, GN band, low-rank factor",
-        lambda l: (jax.vmap(E.gradient)(l), jax.vmap(E.gn_band)(l), jax.vmap(E.lowrank_factor)(l)),
+        "gradient, GN band",
+        lambda l: (jax.vmap(E.gradient)(l), jax.vmap(E.gn_band)(l)),
         lin,
     )
     Xc, gc = _pairs.to_components(X), _pairs.to_components(g)

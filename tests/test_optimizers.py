@@ -34,8 +34,8 @@ def _gauss_terms(X):
         return g[None], band
 
     g, band = jax.vmap(one)(X[:, 0])
-    U = jnp.zeros((X.shape[0], 1, 6, 1))  # (N, T, 6, r) low-rank columns: none
-    return g, band, U
+    Je = jnp.zeros((X.shape[0], 1, 3, 1))  # (N, T, 3, r) translation columns: none
+    return g, band, Je
 
 
 def _run_svgd(params, X, n_iter):

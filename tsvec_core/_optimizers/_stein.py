@@ -168,7 +168,7 @@ def _directions(params: SteinParams, Xc: jax.Array, gc: jax.Array, j: jax.Array,
     return phi, g_hat, k
 
 
-def _structured_solve(params, band_all, U_self, phi, g_hat, k, mu):
+def _structured_solve(params, band_all, Je_self, phi, g_hat, k, mu):
     N = k.shape[0]
     k2 = k**2 / N
     kappa = jnp.sum(k2)
@@ -181,7 +181,15 @@ def _structured_solve(params, band_all, U_self, phi, g_hat, k, mu):
         _, top = jax.lax.top_k(norms, params.kernel_rank)
         g_hat = tuple(c[top] for c in g_hat)
     g_cols = jnp.stack([c.T for c in g_hat], axis=1)  # (T, 6, M) columns
-    U = jnp.concatenate([jnp.sqrt(kappa) * U_self, g_cols / jnp.sqrt(N)], axis=-1)
+    # The ergodic columns act on translations only: their ω rows are zeros, written here
+    # together with the kernel columns in one pass (no padded (N, T, 6, S) copy of J_e).
+    U = jnp.concatenate(
+        [
+            jnp.concatenate([jnp.sqrt(kappa) * Je_self, jnp.zeros_like(Je_self)], axis=1),
+            g_cols / jnp.sqrt(N),
+        ],
+        axis=-1,
+    )
     return _linalg.solve_banded_lowrank(band, U, phi)
 
 
@@ -190,7 +198,7 @@ def stein_directions(
     X: jax.Array,
     g: jax.Array,
     band_all: jax.Array,
-    U_all: jax.Array,
+    Je_all: jax.Array,
     mu: jax.Array | None = None,
     beta: jax.Array | float = 1.0,
 ) -> tuple[jax.Array, jax.Array]:
@@ -198,8 +206,9 @@ def stein_directions(
 
     Args:
         X: (N, T, 7) particles; g: (N, T, 6) right-perturbation gradients of V;
-        band_all: (N, T, 3, 6, 6) banded part of each H_i; U_all: (N, T, 6, r) low-rank
-            columns of each H_i (``H_i = band_i + Σ_a u_a u_aᵀ``). Ignored when not
+        band_all: (N, T, 3, 6, 6) banded part of each H_i; Je_all: (N, T, 3, r) low-rank
+            columns of each H_i acting on the translations (the ergodic Jacobian,
+            ``H_i = band_i + Σ_a u_a u_aᵀ`` with ``u_a = (Je_i[..., a], 0)``). Ignored when not
             preconditioned.
         mu: (N,) damping per particle (default ``params.damping`` for all).
         beta: repulsion weight.
@@ -209,14 +218,12 @@ def stein_directions(
     N, T = X.shape[:2]
     mu = jnp.full((N,), params.damping, X.dtype) if mu is None else mu
     if params.preconditioned and params.precond == "exact":
-        r = U_all.shape[-1]
-        H_all = jax.lax.map(
-            lambda a: (
-                _linalg.band_to_dense(a[0])
-                + jnp.einsum("ia,ja->ij", a[1].reshape(-1, r), a[1].reshape(-1, r))
-            ),
-            (band_all, U_all),
-        )  # (N, 6T, 6T)
+
+        def dense_H(a):
+            U = jnp.concatenate([a[1], jnp.zeros_like(a[1])], axis=1).reshape(6 * T, -1)
+            return _linalg.band_to_dense(a[0]) + U @ U.T
+
+        H_all = jax.lax.map(dense_H, (band_all, Je_all))  # (N, 6T, 6T)
 
     Xc, gc = _pairs.to_components(X), _pairs.to_components(g)
 
@@ -231,26 +238,25 @@ def stein_directions(
             S = jnp.einsum("i,iab->ab", k2, H_all) + Gf.T @ Gf / N
             S = S + mu[j] * jnp.sum(k2) * jnp.eye(6 * T, dtype=X.dtype)
             return jnp.linalg.solve(S, phi.reshape(-1)).reshape(T, 6), k_other
-        return _structured_solve(params, band_all, U_all[j], phi, g_hat, k, mu[j]), k_other
+        return _structured_solve(params, band_all, Je_all[j], phi, g_hat, k, mu[j]), k_other
 
     return jax.lax.map(per_particle, jnp.arange(N), batch_size=STEIN_BATCH)
 
 
 def stein_update(
-    params: SteinParams, X: jax.Array, g: jax.Array, band_all: jax.Array, U_all: jax.Array
+    params: SteinParams, X: jax.Array, g: jax.Array, band_all: jax.Array, Je_all: jax.Array
 ) -> jax.Array:
     """Update directions α (N, T, 6) with the paper's damping (see :func:`stein_directions`)."""
-    return stein_directions(params, X, g, band_all, U_all)[0]
+    return stein_directions(params, X, g, band_all, Je_all)[0]
 
 
 def _stein_phase(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
     X, lin = state.X, state.lin
     g = jax.vmap(_energy.gradient)(lin)  # (N, T, 6)
     band_all = jax.vmap(_energy.gn_band)(lin)  # (N, T, 3, 6, 6)
-    U_all = jax.vmap(_energy.lowrank_factor)(lin)  # (N, T, 6, S)
     hl = jnp.asarray(params.repulsion_half_life, X.dtype)
     beta = jnp.where(hl > 0, 0.5 ** (state.iterations.astype(X.dtype) / jnp.maximum(hl, 1e-9)), 1.0)
-    alpha, k_other = stein_directions(params, X, g, band_all, U_all, state.mu, beta)
+    alpha, k_other = stein_directions(params, X, g, band_all, lin.J_ergodic, state.mu, beta)
     X_try = _lie.normalize(_lie.rplus(X, params.step * alpha))
     lin_try = batched_linearize(problem, X_try)
     V_try = _energies(lin_try)
