@@ -384,8 +384,10 @@ def plan_main(argv: Sequence[str] | None = None) -> int:
     from . import defaults
     from .scenes import resolve_scene, scene_problem
 
-    # The optimiser's compiled chunks are cached on disk, shared with the studio and the bench.
+    # The optimiser's compiled chunks are cached on disk, shared with the studio and the bench;
+    # its executables too, so that a warm start skips tracing them.
     defaults.enable_jax_cache(defaults.jax_cache_dir(args.cache_dir))
+    defaults.enable_executable_cache(args.cache_dir)
     try:
         config = defaults.plan_config(args.method, args.preset, **plan_overrides(args))
         steps = args.steps if args.steps is not None else defaults.steps(args.preset)

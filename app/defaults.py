@@ -11,7 +11,9 @@ optimiser) is found by ``tsvec plan`` instead of being prepared again, and the o
 * horizon T: :data:`STEPS` of the preset (the paper's 200; 100 for the fast preset);
 * cache folder: ``$TSVEC_CACHE_DIR`` or ``~/.cache/tsvec`` (scene bases and SDFs), with the
   persistent XLA compilation cache in its ``jax/`` folder unless ``$TSVEC_JAX_CACHE`` says
-  otherwise;
+  otherwise, and the planner's compiled executables (``tsvec plan`` and ``tsvec serve`` load
+  them without tracing: :func:`enable_executable_cache`) in its ``executables/`` folder unless
+  ``$TSVEC_EXECUTABLE_CACHE`` names another (``0``: off);
 * the studio's working folder (uploads, results, status.json): ``$TSVEC_STUDIO_DATA_DIR`` or
   ``~/.local/share/tsvec``.
 
@@ -92,6 +94,24 @@ def enable_jax_cache(path: str | os.PathLike | None = None) -> Path | None:
     return folder
 
 
+def enable_executable_cache(cache: str | os.PathLike | None = None) -> Path | None:
+    """Keep the planner's compiled executables in ``executables/`` of the cache folder (``cache``
+    if given, else :func:`cache_dir`), or in ``$TSVEC_EXECUTABLE_CACHE`` (``0``/``off``: none).
+
+    A warm start then loads them instead of tracing and lowering the optimiser (seconds of
+    ``tsvec plan``'s and the studio's start-up); results are the same either way. Returns the
+    folder, or None when off."""
+    from tsvec_core import set_executable_cache
+
+    env = os.environ.get("TSVEC_EXECUTABLE_CACHE", "")
+    if env.strip().lower() in ("0", "off", "no", "false"):
+        return set_executable_cache(None)
+    if env:
+        return set_executable_cache(Path(env).expanduser())
+    base = Path(cache).expanduser() if cache is not None else cache_dir()
+    return set_executable_cache(base / "executables")
+
+
 __all__ = [
     "METHOD",
     "PRESET",
@@ -100,6 +120,7 @@ __all__ = [
     "STEPS",
     "STUDIO_DATA_DIR",
     "cache_dir",
+    "enable_executable_cache",
     "enable_jax_cache",
     "jax_cache_dir",
     "plan_config",

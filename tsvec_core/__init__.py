@@ -6,6 +6,8 @@ the SE(3) trajectory energy and its structured Jacobian, six optimisers behind o
 each; this module re-exports the public API.
 """
 
+from ._compiled import executable_cache as executable_cache
+from ._compiled import set_executable_cache as set_executable_cache
 from ._energy import Linearization as Linearization
 from ._energy import Residuals as Residuals
 from ._energy import energy as energy

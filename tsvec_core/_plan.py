@@ -19,10 +19,10 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._compiled import cached_jit
 from ._errors import TsvecInputError
 from ._metrics import trajectory_metrics
 from ._optimizers import _common
@@ -246,7 +246,7 @@ class PlanResult:
         return self.status == "cancelled"
 
 
-_jit_terms = jax.jit(_common.batched_terms)
+_jit_terms = cached_jit(_common.batched_terms)
 
 
 def _np_terms(problem: Problem, X: np.ndarray) -> dict[str, np.ndarray]:

@@ -20,8 +20,7 @@ from collections.abc import Callable, Mapping
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
-import jax
-
+from .._compiled import cached_jit
 from .._errors import TsvecInputError
 from ._gn import GNParams, gn_chunk, gn_init
 from ._ipopt import IpoptParams, ipopt_init, ipopt_solve
@@ -115,9 +114,10 @@ def _presets(paper: dict[str, Any], fast: dict[str, Any]) -> Mapping[str, Mappin
     return MappingProxyType({"paper": MappingProxyType(paper), "fast": MappingProxyType(fast)})
 
 
-# Compiled once per process (and per shape): every plan() of a method shares them.
-_stein_init, _stein_chunk = jax.jit(stein_init), jax.jit(stein_chunk)
-_gn_init, _gn_chunk = jax.jit(gn_init), jax.jit(gn_chunk)
+# Compiled once per process (and per shape): every plan() of a method shares them; with the
+# executable cache on (tsvec_core.set_executable_cache) a later process loads them untraced.
+_stein_init, _stein_chunk = cached_jit(stein_init), cached_jit(stein_chunk)
+_gn_init, _gn_chunk = cached_jit(gn_init), cached_jit(gn_chunk)
 
 _SPECS = (
     Method(
@@ -183,8 +183,8 @@ _SPECS = (
         preconditioned=False,
         presets=_presets(dict(n_particles=1, iters=1000), dict(n_particles=1, iters=500)),
         params=_lbfgs_params,
-        init=jax.jit(lbfgs_init),
-        chunk=jax.jit(lbfgs_chunk),
+        init=cached_jit(lbfgs_init),
+        chunk=cached_jit(lbfgs_chunk),
     ),
     Method(
         name="ipopt",

@@ -1,0 +1,279 @@
+"""Jitted functions whose traced programs are kept on disk between processes.
+
+``jax.jit`` with JAX's persistent compilation cache still traces and lowers every function in
+every new process before it can look the compiled executable up (about 1.5 s for TSVEC's
+chunk and init on a 2-core CPU: most of ``tsvec plan``'s start-up). :func:`cached_jit` keeps
+the traced program itself (``jax.export``: StableHLO with its input and output types) in a
+folder set by :func:`set_executable_cache` (pickles, trusted as JAX's own cache is), under a
+key of everything that determines it, so that a later process lowers the stored program
+instead of tracing the Python code; the compile after it finds JAX's persistent cache as
+before. The key:
+
+* the jax/jaxlib versions and those of the libraries the traced code calls, the backend and
+  its devices, JAX's configuration and ``XLA_FLAGS``;
+* the hash of the ``tsvec_core`` sources (taken at import);
+* the function's name, and the arguments' pytree structure with its static fields (a static
+  callable by its module and qualified name) and every leaf's shape, dtype and weak type.
+
+Anything it cannot key stably (a lambda or a closure as a static field, an unknown leaf type)
+and anything that fails (an unreadable, corrupt or stale entry, a full disk, a program that
+cannot be exported) falls back to the plain ``jax.jit`` call: the cache changes when the
+work is done, not the numbers (tests/test_compiled.py compares the two bit for bit). It is
+off until :func:`set_executable_cache` names a folder; the app turns it on for ``tsvec plan``
+and ``tsvec serve``.
+
+(Serialised XLA:CPU executables, ``jax.experimental.serialize_executable``, would also skip
+the lowering, but with this jaxlib some of them fail to run once loaded: "Function ... not
+found". An exported program is compiled the ordinary way.)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import os
+import pickle
+import platform
+import re
+import tempfile
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+#: Bump when the entry format or the key changes meaning.
+_FORMAT = 1
+#: Configuration options that do not change an executable (caching, logging, debugging output).
+_CONFIG_IGNORED = re.compile(r"cache|log|explain|traceback|pprint|dump|persistent|verbose")
+
+_folder: Path | None = None
+_lock = threading.Lock()
+
+
+def set_executable_cache(folder: str | os.PathLike | None) -> Path | None:
+    """Keep compiled executables of the planner in ``folder`` (None: off, the default).
+
+    Returns the folder. Entries are written atomically; any entry that cannot be used is
+    ignored (and replaced by the next compile of its key)."""
+    global _folder
+    _folder = None if folder is None else Path(folder).expanduser()
+    return _folder
+
+
+def executable_cache() -> Path | None:
+    """The folder of :func:`set_executable_cache`, or None when the cache is off."""
+    return _folder
+
+
+class _Uncacheable(Exception):
+    """Arguments the cache cannot key stably: the call takes the plain jit path."""
+
+
+def _source_hash() -> str:
+    """sha256 of every ``.py`` file of the package (a code change is a new key)."""
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+# At import, not at first use: a source edited while this process runs must not label the
+# executables this process traces from the old code.
+_SOURCE = _source_hash()
+
+
+def _versions() -> dict[str, str]:
+    import jaxlib
+
+    out = {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "numpy": np.__version__}
+    for name in ("jaxlie", "jax_dataclasses", "optax", "ml_dtypes"):
+        try:
+            from importlib.metadata import version
+
+            out[name] = version(name)
+        except Exception:
+            out[name] = "?"
+    return out
+
+
+@functools.cache
+def _environment() -> str:
+    """The part of the key that is the same for every function in this process."""
+    backend = jax.devices()[0].client
+    config = {
+        k: repr(v) for k, v in sorted(jax.config.values.items()) if not _CONFIG_IGNORED.search(k)
+    }
+    return json.dumps(
+        {
+            "format": _FORMAT,
+            "source": _SOURCE,
+            "versions": _versions(),
+            "backend": [backend.platform, backend.platform_version],
+            "devices": [d.device_kind for d in jax.devices()],
+            "machine": platform.machine(),
+            "config": config,
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        },
+        sort_keys=True,
+    )
+
+
+def _stable(value: Any) -> str:
+    """A text for a static pytree field that is the same in every process."""
+    if value is None or isinstance(value, bool | int | float | str):
+        return repr(value)
+    if isinstance(value, tuple | list):
+        return f"{type(value).__name__}({','.join(_stable(v) for v in value)})"
+    if isinstance(value, np.dtype):
+        return f"dtype({value})"
+    if isinstance(value, functools.partial):
+        kw = ",".join(f"{k}={_stable(v)}" for k, v in sorted(value.keywords.items()))
+        return f"partial({_stable(value.func)},{_stable(value.args)},{kw})"
+    if isinstance(value, type) or callable(value):
+        module, name = getattr(value, "__module__", None), getattr(value, "__qualname__", "")
+        if module and name and "<" not in name:  # not a lambda, closure or local class
+            return f"{module}.{name}"
+    raise _Uncacheable(type(value).__name__)
+
+
+def _structure(treedef) -> str:
+    """The pytree structure with its static fields, stable across processes."""
+    data = treedef.node_data()
+    children = ",".join(_structure(c) for c in treedef.children())
+    if data is None:
+        return "*"
+    node, aux = data
+    return f"{node.__module__}.{node.__qualname__}[{_stable(aux)}]({children})"
+
+
+def _leaf(x: Any) -> tuple:
+    """What of a leaf the executable depends on."""
+    if isinstance(x, jax.Array):
+        return ("a", x.shape, str(x.dtype), bool(x.weak_type), str(x.sharding))
+    if isinstance(x, np.ndarray | np.generic):
+        return ("n", x.shape, str(x.dtype))
+    if isinstance(x, bool | int | float | complex):
+        return ("p", type(x).__name__)
+    raise _Uncacheable(type(x).__name__)
+
+
+class CachedJit:
+    """``jax.jit(fun)`` whose traced programs persist in :func:`executable_cache` (see module)."""
+
+    def __init__(self, fun: Callable[..., Any], name: str | None = None) -> None:
+        self._fun = fun
+        self._jit = jax.jit(fun)
+        self._name = name or f"{fun.__module__}.{fun.__qualname__}"
+        # (treedef, leaf signature) -> (jitted flat call, output treedef), or None: plain jit.
+        self._programs: dict[tuple, tuple[Callable[..., Any], Any] | None] = {}
+        functools.update_wrapper(self, fun)
+
+    def __call__(self, *args: Any) -> Any:
+        folder = _folder
+        if folder is None or jax.config.jax_disable_jit:
+            return self._jit(*args)
+        leaves, treedef = jax.tree.flatten(args)
+        try:
+            signature = (treedef, tuple(_leaf(x) for x in leaves))
+        except _Uncacheable:
+            return self._jit(*args)
+        program = self._programs.get(signature, False)
+        if program is False:
+            with _lock:
+                program = self._programs.get(signature, False)
+                if program is False:
+                    program = self._program(folder, treedef, signature[1], leaves)
+                    self._programs[signature] = program
+        if program is None:
+            return self._jit(*args)
+        call, out_tree = program
+        return jax.tree.unflatten(out_tree, call(*leaves))
+
+    def _program(self, folder: Path, treedef, signature: tuple, leaves: list) -> Any:
+        """The stored or newly exported program of these arguments, or None."""
+        try:
+            key = json.dumps([_environment(), self._name, _structure(treedef), signature])
+        except _Uncacheable:
+            return None
+        digest = hashlib.sha256(key.encode()).hexdigest()
+        path = folder / f"{self._name.rsplit('.', 1)[-1]}-{digest[:40]}.jaxexport"
+        loaded = _load(path, key)
+        if loaded is None:
+            loaded = self._export(path, key, treedef, leaves)
+        if loaded is None:
+            return None
+        exported, out_tree = loaded
+        return jax.jit(exported.call), out_tree
+
+    def _export(self, path: Path, key: str, treedef, leaves: list) -> Any:
+        """Trace and export ``fun`` for these arguments (flat in, flat out) and store it."""
+        out_trees = []
+
+        def flat(*xs):
+            out, out_tree = jax.tree.flatten(self._fun(*jax.tree.unflatten(treedef, xs)))
+            out_trees.append(out_tree)
+            return out
+
+        try:
+            specs = [
+                x if isinstance(x, bool | int | float | complex) else jax.ShapeDtypeStruct(
+                    np.shape(x), x.dtype, weak_type=bool(getattr(x, "weak_type", False)))
+                for x in leaves
+            ]  # fmt: skip
+            exported = jax.export.export(jax.jit(flat))(*specs)
+            # Exported's own serialize() needs the flatbuffers package; its fields pickle (all
+            # but the VJP rule, which a forward-only call never asks for).
+            fields = {
+                f.name: getattr(exported, f.name)
+                for f in dataclasses.fields(exported)
+                if f.name != "_get_vjp"
+            }
+            blob = pickle.dumps(
+                {"key": key, "exported": fields, "out_tree": out_trees[-1]},
+                pickle.HIGHEST_PROTOCOL,
+            )
+        except Exception:  # not exportable (a callback, an effect): the plain jit call
+            return None
+        _write(path, blob)
+        return exported, out_trees[-1]
+
+
+def _load(path: Path, key: str) -> Any:
+    """(exported program, output treedef) stored at ``path`` under ``key``, or None (missing,
+    unreadable, corrupt, stale)."""
+    try:
+        with open(path, "rb") as f:
+            entry = pickle.load(f)
+        if not isinstance(entry, dict) or entry.get("key") != key:
+            return None
+        return jax.export.Exported(**entry["exported"], _get_vjp=None), entry["out_tree"]
+    except Exception:
+        return None
+
+
+def _write(path: Path, blob: bytes) -> None:
+    """Write atomically (a reader never sees half an entry); a failure only skips the entry."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".jaxexport")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(blob)
+            os.replace(tmp, path)
+        except BaseException:
+            os.unlink(tmp)
+            raise
+    except OSError:
+        pass
+
+
+def cached_jit(fun: Callable[..., Any], name: str | None = None) -> CachedJit:
+    """``jax.jit(fun)`` (positional arguments only) whose traced programs persist on disk."""
+    return CachedJit(fun, name)
