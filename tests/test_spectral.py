@@ -112,3 +112,17 @@ def test_target_coefficients(sphere) -> None:
     np.testing.assert_allclose(c0[1:4], np.exp(-2 * 0.2) * c[1:4], rtol=0.05)
     with pytest.raises(TsvecInputError, match="all zero"):
         target_coefficients(evals, evecs, mass, np.zeros(len(pts)), dt, 0.9)
+
+
+def test_sliced_eigenbasis_equals_one_call(sphere) -> None:
+    # Spectrum slicing (several shift-invert calls joined in overlaps) gives the one-call basis.
+    pts, L, mass, _, _ = sphere
+    e_one, v_one = eigenbasis(L, mass, 40)
+    e_sl, v_sl = eigenbasis(L, mass, 40, slice_size=12)
+    np.testing.assert_allclose(e_sl, e_one, rtol=1e-9, atol=1e-9)
+    G = v_sl.T @ (mass[:, None] * v_sl)
+    np.testing.assert_allclose(G, np.eye(40), atol=1e-8)
+    # Same spaces: the sphere's near-degenerate clusters may rotate, so compare projectors.
+    proj = v_one.T @ (mass[:, None] * v_sl)
+    np.testing.assert_allclose(np.linalg.svd(proj, compute_uv=False), 1.0, atol=1e-7)
+    np.testing.assert_allclose(np.abs(np.diag(proj)), 1.0, atol=1e-6)

@@ -86,6 +86,8 @@ class SceneConfig:
         lambda_exponent: s in ``Λ_i = (1 + λ_i/λ_1)^(-s)``.
         knn_k: neighbours per query of the coverage footprint (the neighbour grid's k).
         seed: seed of the surface sampling.
+        eig_slice: eigenpairs per ARPACK call (spectrum slicing, ``_spectral._sliced_eigsh``:
+            the same basis to ~1e-12, 2-3x less CPU at 300 modes); 0 = all modes in one call.
     """
 
     n_points: int = 20000
@@ -96,12 +98,13 @@ class SceneConfig:
     lambda_exponent: float = 0.5
     knn_k: int = 60
     seed: int = 0
+    eig_slice: int = 100
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
             raise TsvecInputError(f"SceneConfig.{name}={getattr(self, name)!r}: {why}")
 
-        for name in ("n_points", "n_eig", "laplacian_neighbors", "knn_k", "seed"):
+        for name in ("n_points", "n_eig", "laplacian_neighbors", "knn_k", "seed", "eig_slice"):
             v = getattr(self, name)
             if not isinstance(v, int | np.integer) or isinstance(v, bool):
                 bad(name, "must be an integer")
@@ -113,6 +116,8 @@ class SceneConfig:
             bad("laplacian_neighbors", "must be >= 3")
         if self.knn_k < 1:
             bad("knn_k", "must be >= 1")
+        if self.eig_slice < 0:
+            bad("eig_slice", "must be >= 0 (0 = one eigensolver call)")
         if not (np.isfinite(self.heat_alpha) and self.heat_alpha >= 0):
             bad("heat_alpha", "must be finite and >= 0")
         if not (0.0 <= self.beta <= 1.0):
@@ -122,7 +127,12 @@ class SceneConfig:
 
     def basis_fields(self) -> dict:
         """The fields the cached basis/grid depend on."""
-        return {"n_eig": self.n_eig, "lap_nn": self.laplacian_neighbors, "knn_k": self.knn_k}
+        return {
+            "n_eig": self.n_eig,
+            "lap_nn": self.laplacian_neighbors,
+            "knn_k": self.knn_k,
+            "eig_slice": self.eig_slice,
+        }
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -348,7 +358,7 @@ def _basis(points: np.ndarray, config: SceneConfig, cache_dir: Path | None):
             f"SceneConfig.n_eig={config.n_eig} must be < P - 1 = {P - 1} (cloud has {P} points)"
         )
     L, mass = laplacian_and_mass(points, min(config.laplacian_neighbors, P - 1))
-    evals, evecs = eigenbasis(L, mass, config.n_eig)
+    evals, evecs = eigenbasis(L, mass, config.n_eig, slice_size=config.eig_slice)
     h = mean_knn_spacing(points, 3)
     grid = build_neighbor_grid(points, config.knn_k)
     if path is not None:

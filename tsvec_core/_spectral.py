@@ -57,13 +57,19 @@ def laplacian_and_mass(points: np.ndarray, n_neighbors: int) -> tuple[sp.csr_mat
     return L, mass
 
 
-def eigenbasis(L: sp.spmatrix, mass: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+def eigenbasis(
+    L: sp.spmatrix, mass: np.ndarray, k: int, slice_size: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """The k smallest eigenpairs of ``L φ = λ M φ``, M-orthonormal.
 
     Solved as the symmetric standard problem ``A v = λ v`` with ``A = M^{-1/2} L M^{-1/2}`` and
     ``φ = M^{-1/2} v`` by ARPACK in shift-invert mode (``σ = -1e-8``: just below 0 so that
     ``A - σI`` is positive definite although ``L`` is singular), with a seeded start vector so
     results are reproducible. Small problems (P <= DENSE_LIMIT) use a dense solver.
+
+    ``slice_size > 0`` and ``k > slice_size``: spectrum slicing (:func:`_sliced_eigsh`), the
+    same eigenpairs (to ~1e-12 relative, docs/scene.md) for a fraction of ARPACK's cost, whose
+    level-2 reorthogonalisation grows like ``P k²``; 0 = one ARPACK call for all k.
 
     Signs are fixed so that each eigenvector's largest-magnitude entry is positive.
 
@@ -84,8 +90,8 @@ def eigenbasis(L: sp.spmatrix, mass: np.ndarray, k: int) -> tuple[np.ndarray, np
     if P <= DENSE_LIMIT:
         w, V = scipy.linalg.eigh(A.toarray(), subset_by_index=[0, k - 1])
     else:
-        v0 = np.random.default_rng(0).standard_normal(P)
-        w, V = sla.eigsh(A, k=k, sigma=-1e-8, which="LM", v0=v0)
+        sliced = _sliced_eigsh(A, k, int(slice_size)) if 0 < slice_size < k else None
+        w, V = sliced if sliced is not None else _eigsh_nearest(A, k, -1e-8)
     order = np.argsort(w)
     w, V = w[order], V[:, order]
     evecs = V * d[:, None]
@@ -96,6 +102,55 @@ def eigenbasis(L: sp.spmatrix, mass: np.ndarray, k: int) -> tuple[np.ndarray, np
     evecs = evecs * sgn[None, :]
     w = np.maximum(w, 0.0)
     return w, evecs
+
+
+def _eigsh_nearest(A: sp.csc_matrix, k: int, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """The k eigenpairs of symmetric ``A`` nearest ``sigma`` (ARPACK shift-invert, seeded
+    start), ascending."""
+    v0 = np.random.default_rng(0).standard_normal(A.shape[0])
+    w, V = sla.eigsh(A, k=k, sigma=sigma, which="LM", v0=v0)
+    order = np.argsort(w)
+    return w[order], V[:, order]
+
+
+def _sliced_eigsh(
+    A: sp.csc_matrix, k: int, size: int, overlap: int = 12
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The k smallest eigenpairs of symmetric PSD ``A`` by spectrum slicing, or None.
+
+    ARPACK's cost for k pairs grows like ``P k²`` (its reorthogonalisation and restarts are
+    level-2 BLAS over an ``ncv = 2k + 1`` basis), so several shift-invert calls of ``size``
+    pairs each are cheaper than one call for all k (torus, P = 20 000, k = 300: 6.6 s against
+    16 s of CPU). Slice 1 is the bottom of the spectrum (``σ = -1e-8``); each next ``σ`` is
+    placed from the density of the eigenvalues found so far so that its window overlaps the
+    last one by about ``overlap`` values. A slice returns every eigenvalue within its radius of
+    ``σ``, so an overlap (its lowest value below the highest found) means nothing was skipped;
+    the two slices are then joined at the widest gap inside the overlap, where the eigenvectors
+    of both are well defined, after checking that both count the same eigenvalues below the cut.
+    Returns None when a check fails (the caller then solves for all k at once).
+    """
+    found, V = _eigsh_nearest(A, size, -1e-8)
+    while len(found) < k:
+        n, top = len(found), float(found[-1])
+        upper = found[n // 2 :]
+        density = (len(upper) - 1) / max(float(upper[-1] - upper[0]), 1e-12)
+        need = min(size, k - n + overlap + 5)
+        sigma = top + (need / 2 - overlap) / density
+        w2, V2 = _eigsh_nearest(A, need, sigma)
+        tol = 1e-9 * max(1.0, abs(float(w2[0])))
+        above = w2[w2 > top + tol]
+        if not w2[0] < top - tol or len(above) == 0:
+            return None  # no overlap: eigenvalues between the slices could be missing
+        cand = np.concatenate([found[found > w2[0] + tol], above[:1]])
+        j = int(np.argmax(np.diff(cand)))
+        cut = 0.5 * (cand[j] + cand[j + 1])
+        n_prev = int(np.sum((found >= w2[0] - tol) & (found < cut)))
+        if n_prev != int(np.sum(w2 < cut)):
+            return None
+        keep = found < cut
+        found = np.concatenate([found[keep], w2[w2 > cut]])
+        V = np.concatenate([V[:, keep], V2[:, w2 > cut]], axis=1)
+    return found[:k], V[:, :k]
 
 
 def frequency_weights(evals: np.ndarray, exponent: float) -> np.ndarray:
