@@ -103,7 +103,7 @@ class FakePlan:
             it = int((k + 1) * config.iters / self.chunks)
             V = np.full(N, 1.0 / (k + 1)) + np.arange(N)
             hist.append(V.min())
-            terms = {"V_s": V / 4, "V_a": V / 4, "V_f": V / 4, "V_e": V / 4, "V": V}
+            terms = {"V_s": V[0] / 4, "V_a": V[0] / 4, "V_f": V[0] / 4, "V_e": V[0] / 4, "V": V[0]}
             snap = SimpleNamespace(
                 iteration=it, total=config.iters, poses=X, V=V, terms=terms, best=0,
                 elapsed=k * self.dt, V_history=np.array(hist), best_V=V, best_poses=X[0],

@@ -20,6 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import _energy, _lie
+from ._compiled import cached_jit
 from ._problem import Problem
 
 ROI_THRESHOLD = 0.1
@@ -37,7 +38,9 @@ def _geometry(problem: Problem, X: jax.Array):
     return jax.vmap(one)(X)
 
 
-_terms = jax.jit(_energy.energy_terms)
+#: V and its terms of one trajectory (T, 7): the one executable behind the metrics and the
+#: planner's snapshots and results.
+jit_terms = cached_jit(_energy.energy_terms)
 
 
 def trajectory_metrics(
@@ -45,7 +48,7 @@ def trajectory_metrics(
 ) -> dict[str, float | str]:
     """Energies and coverage figures of one trajectory ``poses`` (T, 7) wxyz_xyz, object frame."""
     X = jnp.asarray(poses, jnp.float32)
-    out: dict[str, float | str] = {k: float(v) for k, v in _terms(problem, X).items()}
+    out: dict[str, float | str] = {k: float(v) for k, v in jit_terms(problem, X).items()}
     f, ang = (np.asarray(a, np.float64) for a in _geometry(problem, X))
     pos = np.asarray(poses, np.float64)[:, 4:]
     pts = np.asarray(problem.points, np.float64)

@@ -22,9 +22,8 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from ._compiled import cached_jit
 from ._errors import TsvecInputError
-from ._metrics import trajectory_metrics
+from ._metrics import jit_terms, trajectory_metrics
 from ._optimizers import _common
 from ._optimizers._registry import Method, method_spec
 from ._problem import Problem, farthest_roi_pair, initial_trajectories
@@ -206,7 +205,7 @@ class Snapshot:
     total: int
     poses: np.ndarray  # (N, T, 7) wxyz_xyz, current iterate
     V: np.ndarray  # (N,) current energies
-    terms: dict[str, np.ndarray]  # V_s, V_a, V_f, V_e, V: (N,) of each particle's best iterate
+    terms: dict[str, float]  # V_s, V_a, V_f, V_e, V of best_poses (the overall best iterate)
     best: int
     elapsed: float
     V_history: np.ndarray  # (k,) lowest V seen after each iteration so far (non-increasing)
@@ -246,11 +245,14 @@ class PlanResult:
         return self.status == "cancelled"
 
 
-_jit_terms = cached_jit(_common.batched_terms)
-
-
+# One trajectory at a time: a snapshot needs only the overall best iterate's terms (all N
+# particles' took ~40 % of a 0.3 s chunk at N = 100, measured). The result's N trajectories go
+# through the same executable as the metrics (one program to compile instead of two; ~1.5× the
+# CPU time of a batched call, once per plan).
 def _np_terms(problem: Problem, X: np.ndarray) -> dict[str, np.ndarray]:
-    return {k: np.asarray(v, np.float64) for k, v in _jit_terms(problem, jnp.asarray(X)).items()}
+    """Energy terms of trajectories X (N, T, 7): dict of (N,) float64."""
+    rows = [jit_terms(problem, jnp.asarray(x)) for x in np.asarray(X)]
+    return {k: np.asarray([float(r[k]) for r in rows]) for k in rows[0]}
 
 
 def plan(
@@ -384,9 +386,9 @@ def _best_history(hist: list[np.ndarray], V0: np.ndarray | None = None) -> np.nd
 
 def _snapshot(problem, spec: Method, state, config, elapsed, hist) -> Snapshot:
     best_X = np.asarray(state.best.X)
-    terms = _np_terms(problem, best_X)
     best_V = np.asarray(state.best.V, np.float64)
     b = int(np.argmin(np.where(np.isfinite(best_V), best_V, np.inf)))
+    terms = {k: float(v[0]) for k, v in _np_terms(problem, best_X[b : b + 1]).items()}
     return Snapshot(
         method=spec.name,
         iteration=int(state.iterations),

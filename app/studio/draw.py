@@ -258,9 +258,7 @@ def roi_markdown(n_painted: int, n_points: int) -> str:
 def live_markdown(live: Any, update: int) -> str:
     """The Plan tab's panel for a LiveSnapshot, the ``update``-th redraw."""
     snap = live.snapshot
-    terms = " · ".join(
-        f"{k} {float(np.asarray(v)[snap.best]):.4g}" for k, v in sorted(snap.terms.items())
-    )
+    terms = " · ".join(f"{k} {float(v):.4g}" for k, v in sorted(snap.terms.items()))
     return (
         f"Iteration **{snap.iteration}** / {snap.total} · {snap.elapsed:.1f} s · "
         f"update #{update}\n\n"
