@@ -237,8 +237,11 @@ def load_scene(
 
     With ``in_child`` the expensive part runs first in a child process that fills
     ``cache_dir`` and is killed when the job is cancelled (app/studio/prepare_child.py); this
-    call then only reads the cache."""
-    if in_child:
+    call then only reads the cache. A scene this cache folder prepared before (a mark, see
+    app/studio/prepared_marks.py) skips the child: a warm start reads the cache at once."""
+    from .prepared_marks import mark_prepared, prepared_before
+
+    if in_child and not prepared_before(source, scene_config, cache_dir):
         from .prepare_child import Cancelled, prepare_in_child
 
         ctx.progress(
@@ -302,6 +305,8 @@ def load_scene(
                 config=scene_config,
                 cache_dir=cache_dir,
             )
+    if in_child:
+        mark_prepared(source, scene_config, cache_dir)
     return PreparedScene(
         generation=generation,
         source=source,
