@@ -71,3 +71,25 @@ def test_network_grid_is_cached_on_disk_and_identical(tmp_path):
 def test_bad_settings_are_refused(kw):
     with pytest.raises(TsvecInputError):
         sdf_grid(SPHERE, sdf_fn=_sphere_sdf, cache_dir="", **kw)
+
+
+def test_band_is_exact_near_the_surface_and_keyed(tmp_path):
+    # Only nodes within the band are evaluated exactly; near the surface the spline is the
+    # all-nodes spline's, far away it stays close (the spline through every other node).
+    exact = sdf_grid(SPHERE, resolution=128, sdf_fn=_sphere_sdf, cache_dir="", band=0.0)
+    banded = sdf_grid(SPHERE, resolution=128, sdf_fn=_sphere_sdf, cache_dir="", band=0.1)
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(3000, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    centre = np.asarray(SPHERE[:3])
+    near = jnp.asarray(centre + (0.3 + rng.uniform(-0.04, 0.04, (3000, 1))) * d, jnp.float32)
+    far = jnp.asarray(centre + (0.3 + rng.uniform(0.15, 0.4, (3000, 1))) * d, jnp.float32)
+    f = lambda g, Q: jax.vmap(lambda q: grid_sdf_value(g, q))(Q)  # noqa: E731
+    assert float(jnp.max(jnp.abs(f(banded, near) - f(exact, near)))) < 1e-5
+    assert float(jnp.max(jnp.abs(f(banded, far) - f(exact, far)))) < 2e-3
+    model = _init_model(0, 32, 4)
+    sdf_grid(model, resolution=36, cache_dir=tmp_path, band=0.0)  # 36: not in the memo yet
+    sdf_grid(model, resolution=36, cache_dir=tmp_path, band=0.1)
+    assert len(list(tmp_path.glob("sdfgrid_*.npy"))) == 2  # the band is part of the key
+    with pytest.raises(TsvecInputError):
+        sdf_grid(model, resolution=40, cache_dir="", band=-1.0)

@@ -12,10 +12,19 @@ Grid (object frame, ``[0, 1]³`` box, margin ``m``): spacing ``h = (1 + 2m)/(R �
 ``−m − h``, so every point of ``[−m, 1 + m]³`` has its full stencil inside the grid. Outside
 that box the value continues as ``f(clamp(p)) + ‖p − clamp(p)‖`` (a distance bound that keeps
 pulling waypoints back; planning never goes there in practice).
+
+Building it (the network at R³ ≈ 2.1 M nodes, ~5 s of CPU at R = 128) is the cost; with
+``band > 0`` the network is evaluated exactly at every other node (R³/8) and, of the rest, only
+at the nodes whose value lies within ``band`` of the surface (judged from the cubic spline
+through the coarse nodes); the far nodes keep that spline's value. Planning works on the
+surface (the attachment residual is ``f`` itself), so the spline there is the exact-node
+spline's to float32 rounding; docs/scene.md has the measured effect. ``band = 0`` evaluates
+every node.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import threading
@@ -29,9 +38,13 @@ import numpy as np
 from ._errors import TsvecInputError
 
 #: Bumped whenever the grid layout or the evaluation changes, so old cache files miss.
-_GRID_FORMAT = 1
+_GRID_FORMAT = 2
 DEFAULT_RESOLUTION = 128
 DEFAULT_MARGIN = 0.25
+#: Nodes with |f| below this (object units) are evaluated exactly; 0 = every node (see above).
+DEFAULT_BAND = 0.1
+#: Points per jitted network call (fixed, so the evaluation compiles once per SDF function).
+_CHUNK = 32768
 
 
 @jdc.pytree_dataclass
@@ -81,8 +94,8 @@ def grid_sdf_value(grid: SdfGrid, p: jax.Array) -> jax.Array:
     return f + jnp.where(outside, jnp.sqrt(jnp.where(outside, n2, 1.0)), 0.0)
 
 
-def _weights_key(model, resolution: int, margin: float) -> str:
-    h = hashlib.sha256(f"grid{_GRID_FORMAT}:{resolution}:{margin:.6g}".encode())
+def _weights_key(model, resolution: int, margin: float, band: float) -> str:
+    h = hashlib.sha256(f"grid{_GRID_FORMAT}:{resolution}:{margin:.6g}:{band:.6g}".encode())
     for leaf in jax.tree_util.tree_leaves(model):
         a = np.ascontiguousarray(np.asarray(leaf))
         h.update(str(a.shape).encode())
@@ -102,6 +115,7 @@ def sdf_grid(
     margin: float = DEFAULT_MARGIN,
     cache_dir: str | os.PathLike | None = None,
     sdf_fn=None,
+    band: float = DEFAULT_BAND,
 ) -> SdfGrid:
     """Sample the SDF ``model`` on a grid and prefilter it into B-spline coefficients.
 
@@ -113,6 +127,9 @@ def sdf_grid(
             folder; ``""`` disables the disk cache. An in-process memo of the last few grids
             is always kept.
         sdf_fn: ``(model, p (3,)) -> f``; default the neural SDF's.
+        band: nodes whose value is within ``band`` of 0 are evaluated exactly, the far ones
+            are taken from the spline through every other node (module docstring); 0 = all
+            nodes exactly.
 
     Returns: an :class:`SdfGrid` (≈ 4 R³ bytes: 8 MB at R = 128).
     """
@@ -124,9 +141,11 @@ def sdf_grid(
         raise TsvecInputError(f"SDF grid resolution {resolution} must be in [32, 512]")
     if not 0.0 < float(margin) <= 2.0:
         raise TsvecInputError(f"SDF grid margin {margin} must be in (0, 2]")
-    R, m = int(resolution), float(margin)
+    if not float(band) >= 0.0:
+        raise TsvecInputError(f"SDF grid band {band} must be >= 0")
+    R, m, band = int(resolution), float(margin), float(band)
     fn = sdf_fn or sdf_value
-    key = _weights_key(model, R, m) + ("" if sdf_fn is None else f"-{id(sdf_fn)}")
+    key = _weights_key(model, R, m, band) + ("" if sdf_fn is None else f"-{id(sdf_fn)}")
     with _MEMO_LOCK:
         if key in _MEMO:
             return _MEMO[key]
@@ -144,7 +163,7 @@ def sdf_grid(
         except (OSError, ValueError):
             coeffs = None
     if coeffs is None:
-        values = _sample(model, fn, origin, h, R)
+        values = _sample(model, fn, origin, h, R, band)
         coeffs = ndimage.spline_filter(values.astype(np.float64), order=3, mode="mirror")
         coeffs = coeffs.astype(np.float32)
         if path is not None:
@@ -169,17 +188,69 @@ def sdf_grid(
     return grid
 
 
-def _sample(model, fn, origin: np.ndarray, h: float, R: int) -> np.ndarray:
-    """The SDF at every node, (R, R, R) float32, in slabs of constant x (bounded memory)."""
+@functools.lru_cache(maxsize=8)
+def _evaluator(fn):
+    """``(model, q (_CHUNK, 3)) -> f (_CHUNK,)``, jitted once per SDF function."""
+    return jax.jit(lambda mdl, q: jax.vmap(lambda x: fn(mdl, x))(q))
+
+
+def _evaluate(model, fn, q: np.ndarray) -> np.ndarray:
+    """``fn`` at points ``q`` (N, 3) float32 -> (N,) float32, in fixed-size padded chunks."""
+    ev = _evaluator(fn)
+    out = np.empty(len(q), np.float32)
+    buf = np.zeros((_CHUNK, 3), np.float32)
+    for s in range(0, len(q), _CHUNK):
+        n = min(_CHUNK, len(q) - s)
+        buf[:n] = q[s : s + n]
+        out[s : s + n] = np.asarray(ev(model, buf))[:n]
+    return out
+
+
+def _node_values(model, fn, ax: np.ndarray) -> np.ndarray:
+    """``fn`` at every node of the grid ``ax × ax × ax`` -> (n, n, n) float32."""
+    q = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+    return _evaluate(model, fn, q).reshape(len(ax), len(ax), len(ax))
+
+
+def _upsample2(values: np.ndarray, R: int) -> np.ndarray:
+    """The cubic B-spline interpolating ``values`` (n, n, n) on the even nodes of an
+    ``R``-node grid, at every node -> (R, R, R) float32 (separable: per axis, a node sits on a
+    coarse node (weights 1, 4, 1 / 6) or halfway (1, 23, 23, 1 / 48))."""
+    from scipy import ndimage
+
+    c = ndimage.spline_filter(values.astype(np.float64), order=3, mode="mirror")
+    for axis in range(3):
+        n = c.shape[axis]
+        p = np.pad(c, [(1, 2) if a == axis else (0, 0) for a in range(3)], mode="reflect")
+        t0, t1, t2, t3 = (np.take(p, np.arange(j, j + n), axis=axis) for j in range(4))
+        on = (t0 + 4.0 * t1 + t2) / 6.0
+        half = (t0 + 23.0 * (t1 + t2) + t3) / 48.0
+        shape = list(c.shape)
+        shape[axis] = 2 * n
+        fine = np.empty(shape)
+        sl = [slice(None)] * 3
+        sl[axis] = slice(0, None, 2)
+        fine[tuple(sl)] = on
+        sl[axis] = slice(1, None, 2)
+        fine[tuple(sl)] = half
+        sl[axis] = slice(0, R)
+        c = fine[tuple(sl)]
+    return c.astype(np.float32)
+
+
+def _sample(model, fn, origin: np.ndarray, h: float, R: int, band: float) -> np.ndarray:
+    """The SDF at every node, (R, R, R) float32: exact, or exact within ``band`` (see the
+    module docstring)."""
     ax = (origin[0] + h * np.arange(R)).astype(np.float32)
-    yz = np.stack(np.meshgrid(ax, ax, indexing="ij"), -1).reshape(-1, 2)
-    slab = jax.jit(
-        lambda mdl, x, yz: jax.vmap(lambda q: fn(mdl, q))(
-            jnp.concatenate([jnp.full((yz.shape[0], 1), x), yz], axis=-1)
-        )
-    )
-    yz_j = jnp.asarray(yz)
-    out = np.empty((R, R * R), np.float32)
-    for i in range(R):
-        out[i] = np.asarray(slab(model, ax[i], yz_j))
-    return out.reshape(R, R, R)
+    if band <= 0.0:
+        return _node_values(model, fn, ax)
+    coarse = _node_values(model, fn, ax[::2])
+    values = _upsample2(coarse, R)
+    need = np.abs(values) < band
+    if R % 2 == 0:  # the last layer lies beyond the coarse grid: no spline value there
+        need[-1], need[:, -1], need[:, :, -1] = True, True, True
+    need[::2, ::2, ::2] = False
+    idx = np.nonzero(need)
+    values[idx] = _evaluate(model, fn, np.stack([ax[i] for i in idx], -1))
+    values[::2, ::2, ::2] = coarse
+    return values
