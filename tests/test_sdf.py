@@ -38,8 +38,9 @@ MESH_DIR = Path(
 
 # Small sphere config: 600 steps of a 64-wide net (a few seconds on 2 cores).
 SPHERE_CFG = SdfConfig(width=64, depth=4, steps=600, batch=512, seed=0)
-# Bunny config: the default network and batch with 600 instead of 1000 steps.
-BUNNY_CFG = SdfConfig(steps=600)
+# Bunny config: the default (600 steps of the 4 x 128 network, batch 512): the accuracy that
+# docs/sdf.md promises is checked on the settings every scene is trained with.
+BUNNY_CFG = SdfConfig()
 # Tiny config for the cache tests (they check bookkeeping, not quality).
 TINY = SdfConfig(width=16, depth=2, steps=5, batch=64)
 
@@ -215,7 +216,7 @@ def test_bunny_mesh_fit(bunny_obj, tmp_path):
     hn = bunny_obj.face_normals[fi]
     model, rep = train_sdf(hp, hn, BUNNY_CFG, cache_dir=tmp_path, mesh=bunny_obj)
     assert rep.source == "mesh" and not rep.cached
-    # Reached with 600 steps: 0.0017 and 8.1° (the 1000-step default: 0.0012, 7.4°).
+    # Reached with 600 steps (the default): 0.0017 and 8.1° (1000 steps: 0.0012, 7.4°).
     assert rep.mean_abs_surface < 0.004, rep
     assert rep.mean_normal_angle_deg < 10.0, rep
     # Sign: points well inside the bunny are negative, points in the empty box corners positive.
