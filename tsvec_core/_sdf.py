@@ -47,8 +47,11 @@ import optax
 
 from ._errors import TsvecInputError
 
-#: Bumped whenever the training procedure or the file layout changes, so old caches miss.
+#: The file layout (``save_sdf`` / ``load_sdf``); bumped when it changes.
 _CACHE_FORMAT = 1
+#: Bumped whenever the training procedure changes, so old cache files miss (the layout stays
+#: readable). 2: the loss evaluates surface and off-surface points in one pass.
+_TRAIN_VERSION = 2
 
 
 @jdc.pytree_dataclass
@@ -239,11 +242,13 @@ def _make_train_chunk(config: SdfConfig, opt: optax.GradientTransformation, use_
     lo, hi = -config.box_margin, 1.0 + config.box_margin
 
     def loss_fn(model, xs, ns, ys, us, ss):
-        f_s, g_s = _values_and_grads(model, xs)
-        _, g_y = _values_and_grads(model, ys)
-        l_surf = jnp.mean(jnp.abs(f_s))
-        l_norm = jnp.mean(_safe_norm(g_s - ns))
-        l_eik = jnp.mean((_safe_norm(g_y) - 1.0) ** 2)
+        # One pass over surface and off-surface points together: the same loss as two passes,
+        # with half the ops to compile (2.5 against 3.4 s of CPU for the chunk) and wider matmuls.
+        f, g = _values_and_grads(model, jnp.concatenate([xs, ys]))
+        n = xs.shape[0]
+        l_surf = jnp.mean(jnp.abs(f[:n]))
+        l_norm = jnp.mean(_safe_norm(g[:n] - ns))
+        l_eik = jnp.mean((_safe_norm(g[n:]) - 1.0) ** 2)
         loss = l_surf + config.normal_weight * l_norm + config.eikonal_weight * l_eik
         if use_sign:
             # Penalise the wrong sign only (smooth hinge at a 0.01 margin).
@@ -361,7 +366,7 @@ def sdf_fit_report(model: SdfModel, points: Any, normals: Any) -> tuple[float, f
 
 def _cache_key(points: np.ndarray, normals: np.ndarray, mesh: Any | None, config: SdfConfig) -> str:
     h = hashlib.sha256()
-    h.update(f"tsvec-sdf-v{_CACHE_FORMAT}".encode())
+    h.update(f"tsvec-sdf-v{_CACHE_FORMAT}-t{_TRAIN_VERSION}".encode())
     for a in (points, normals):
         h.update(np.ascontiguousarray(a, np.float32).tobytes())
     if mesh is not None:
