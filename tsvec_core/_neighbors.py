@@ -231,8 +231,9 @@ def knn(
         + (pts[:, 1][cand] - q[:, 1:2]) ** 2
         + (pts[:, 2][cand] - q[:, 2:3]) ** 2
     )
-    # Exact selection among the candidates. lax.top_k dominates the cost on CPU (see
-    # docs/scene.md for the alternatives we timed); on a GPU it is cheap.
+    # Exact selection among the candidates. lax.top_k dominates the cost on CPU, ~linearly in k
+    # (it sorts its k outputs); the exact pure-XLA alternatives we timed (bit-bisection threshold
+    # + compaction, sorts) are slower: benchmarks/bench_knn.py, docs/scene.md. Cheap on a GPU.
     neg, pos = jax.lax.top_k(-d2, k)
     idx = jnp.take_along_axis(cand, pos, axis=1)
     return idx.reshape(*batch, k), (-neg).reshape(*batch, k)
