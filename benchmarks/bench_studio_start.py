@@ -4,8 +4,10 @@
 
 Prints the seconds from start until the scene is ready (prepared, SDF and its grid loaded or
 built) and until the JIT warm-up is done (the first plan then starts without compiling), with
-the persistent XLA cache on as `tsvec serve` has it. ``--cold``: empty scene, SDF and XLA
-caches (a fresh machine); default: the caches as they are (a warm start).
+the persistent XLA cache and the executable cache on as `tsvec serve` has them, and the CPU
+seconds used by then (this process and its finished children: less sensitive to a busy
+machine than the wall time). ``--cold``: empty scene, SDF, XLA and executable caches (a fresh
+machine); default: the caches as they are (a warm start).
 """
 
 import os
@@ -29,10 +31,13 @@ studio.wait_scene_ready(900)
 t_scene = time.monotonic() - t0
 while studio.session.warm_seconds is None and time.monotonic() - t0 < 900:
     time.sleep(0.5)
+t_warm = time.monotonic() - t0
+cpu = sum(os.times()[:4])  # user + system, of this process and its waited-for children
 kind = "cold" if "--cold" in sys.argv else "warm"
 print(
-    f"{kind}: scene ready {t_scene:.1f} s, JIT warm {time.monotonic() - t0:.1f} s after start "
-    f"(warm-up itself {studio.session.warm_seconds} s), load {os.getloadavg()[0]:.1f}",
+    f"{kind}: scene ready {t_scene:.1f} s, JIT warm {t_warm:.1f} s after start "
+    f"(warm-up itself {studio.session.warm_seconds:.1f} s; {cpu:.1f} s CPU), "
+    f"load {os.getloadavg()[0]:.1f}",
     flush=True,
 )
 studio.close()

@@ -150,11 +150,13 @@ class Studio:
             )
             or _warn_upload_cap()
         )
-        self._robot_tab = self._add_plugin_tab(add_robot_tab)
         self.uploads.restore()
         self.planner.restore_results()
         self.pump.start()
+        # The first scene first: the worker prepares it while this thread fills the Robot
+        # tab (which follows the studio's scene by polling, so it misses nothing).
         self._open_first_scene()
+        self._robot_tab = self._add_plugin_tab(add_robot_tab)
 
     def _start_server(self) -> None:
         """The viser server, with the access gate in front of its handshake (viser_hooks)."""
