@@ -114,3 +114,12 @@ def test_app_switch(monkeypatch, tmp_path):
         assert defaults.enable_executable_cache() == tmp_path / "x"
     finally:
         tsvec_core.set_executable_cache(None)
+
+
+def test_inside_a_trace_and_numpy_leaves(cache):
+    f = compiled.cached_jit(_double)
+    x = np.arange(4.0)  # float64: jit canonicalises it to float32, so must the cache
+    want = jax.jit(_double)(x, 1.5)
+    assert _same(f(x, 1.5), want)
+    assert _same(f(x, 1.5), want)  # the stored program, called again
+    assert _same(jax.jit(lambda v: f(v, 1.5))(x), want)  # tracers: the plain jit inside

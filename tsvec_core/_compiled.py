@@ -154,14 +154,18 @@ def _structure(treedef) -> str:
 
 
 def _leaf(x: Any) -> tuple:
-    """What of a leaf the executable depends on."""
+    """What of a leaf the program depends on: its abstract value as ``jax.jit`` sees it (shape,
+    canonical dtype, weak type) and, for a JAX array, its placement."""
+    if isinstance(x, jax.core.Tracer):  # called inside another trace: jit's business
+        raise _Uncacheable("tracer")
     if isinstance(x, jax.Array):
-        return ("a", x.shape, str(x.dtype), bool(x.weak_type), str(x.sharding))
-    if isinstance(x, np.ndarray | np.generic):
-        return ("n", x.shape, str(x.dtype))
-    if isinstance(x, bool | int | float | complex):
-        return ("p", type(x).__name__)
-    raise _Uncacheable(type(x).__name__)
+        kind = ("a", str(x.sharding))
+    elif isinstance(x, np.ndarray | np.generic | bool | int | float | complex):
+        kind = ("n", type(x).__name__)
+    else:
+        raise _Uncacheable(type(x).__name__)
+    aval = jax.typeof(x)
+    return (*kind, aval.shape, str(aval.dtype), bool(aval.weak_type))
 
 
 class CachedJit:
@@ -194,7 +198,12 @@ class CachedJit:
         if program is None:
             return self._jit(*args)
         call, out_tree = program
-        return jax.tree.unflatten(out_tree, call(*leaves))
+        try:
+            out = call(*leaves)
+        except Exception:  # the stored program refuses these arguments: jit's answer instead
+            self._programs[signature] = None
+            return self._jit(*args)
+        return jax.tree.unflatten(out_tree, out)
 
     def _program(self, folder: Path, treedef, signature: tuple, leaves: list) -> Any:
         """The stored or newly exported program of these arguments, or None."""
@@ -222,11 +231,8 @@ class CachedJit:
             return out
 
         try:
-            specs = [
-                x if isinstance(x, bool | int | float | complex) else jax.ShapeDtypeStruct(
-                    np.shape(x), x.dtype, weak_type=bool(getattr(x, "weak_type", False)))
-                for x in leaves
-            ]  # fmt: skip
+            avals = [jax.typeof(x) for x in leaves]
+            specs = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type) for a in avals]
             exported = jax.export.export(jax.jit(flat))(*specs)
             # Exported's own serialize() needs the flatbuffers package; its fields pickle (all
             # but the VJP rule, which a forward-only call never asks for).
