@@ -37,6 +37,11 @@ def batched_linearize(problem: Problem, Xs: jax.Array) -> _energy.Linearization:
     return jax.lax.map(lambda X: _energy.linearize(problem, X), Xs, batch_size=MAP_BATCH)
 
 
+def energies(lin: _energy.Linearization) -> jax.Array:
+    """V (N,) of N-batched linearisations (their residuals are those of the energy)."""
+    return jax.vmap(lambda r: r.terms()["V"])(lin.res)
+
+
 def finite_or(x: jax.Array, fallback: jax.Array) -> jax.Array:
     return jnp.where(jnp.isfinite(x), x, fallback)
 

@@ -65,6 +65,7 @@ from ._common import (
     Best,
     ChunkTrace,
     batched_linearize,
+    energies,
     run_chunk,
 )
 from ._gn import GNParams, gn_step_one
@@ -113,20 +114,15 @@ class SteinState:
     # The linearisation at X (N-batched): the trial point of a Stein step is linearised instead
     # of only evaluated, so an accepted step's linearisation is the next step's (one
     # linearisation per iteration instead of a linearisation and an energy: −25 % at N = 100).
-    # Not kept up to date in the polish phase, which never returns to a Stein step.
+    # The polish phase's GN steps do the same.
     lin: _energy.Linearization
-
-
-def _energies(lin: _energy.Linearization) -> jax.Array:
-    """V (N,) of N-batched linearisations (their residuals are those of the energy)."""
-    return jax.vmap(lambda r: r.terms()["V"])(lin.res)
 
 
 def stein_init(problem: Problem, params: SteinParams, X0: jax.Array) -> SteinState:
     """State at the particles X0 (N, T, 7): Stein phase, damping ``params.damping``."""
     N = X0.shape[0]
     lin = batched_linearize(problem, X0)
-    V = _energies(lin)
+    V = energies(lin)
     best = jnp.min(jnp.where(jnp.isfinite(V), V, jnp.inf))
     return SteinState(
         X=X0,
@@ -259,7 +255,7 @@ def _stein_phase(problem: Problem, state: SteinState, params: SteinParams) -> St
     alpha, k_other = stein_directions(params, X, g, band_all, lin.J_ergodic, state.mu, beta)
     X_try = _lie.normalize(_lie.rplus(X, params.step * alpha))
     lin_try = batched_linearize(problem, X_try)
-    V_try = _energies(lin_try)
+    V_try = energies(lin_try)
     if params.step_control:
         accept = jnp.isfinite(V_try) & (V_try <= state.V)
         X_new = jnp.where(accept[:, None, None], X_try, X)
@@ -279,12 +275,12 @@ def _stein_phase(problem: Problem, state: SteinState, params: SteinParams) -> St
 
 
 def _polish_phase(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
-    X, V, mu, done, _ = jax.lax.map(
+    X, V, mu, done, _, lin = jax.lax.map(
         lambda a: gn_step_one(problem, params.gn, *a),
-        (state.X, state.V, state.mu, state.gn_done, jnp.zeros_like(state.V, jnp.int32)),
+        (state.X, state.V, state.mu, state.gn_done, jnp.zeros_like(state.V, jnp.int32), state.lin),
         batch_size=MAP_BATCH,
     )
-    return dataclasses.replace(state, X=X, V=V, mu=mu, gn_done=done)
+    return dataclasses.replace(state, X=X, V=V, mu=mu, gn_done=done, lin=lin)
 
 
 def stein_step(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
