@@ -110,6 +110,10 @@ def _environment() -> str:
     config = {
         k: repr(v) for k, v in sorted(jax.config.values.items()) if not _CONFIG_IGNORED.search(k)
     }
+    # An option holding an object shows its address, different in every process: the key would
+    # never match again, so such an option turns the cache off for this process.
+    if any(" at 0x" in v for v in config.values()):
+        raise _Uncacheable("a JAX option without a stable value")
     return json.dumps(
         {
             "format": _FORMAT,
@@ -209,7 +213,7 @@ class CachedJit:
         """The stored or newly exported program of these arguments, or None."""
         try:
             key = json.dumps([_environment(), self._name, _structure(treedef), signature])
-        except _Uncacheable:
+        except Exception:  # _Uncacheable, or a value json cannot write: the plain jit call
             return None
         digest = hashlib.sha256(key.encode()).hexdigest()
         path = folder / f"{self._name.rsplit('.', 1)[-1]}-{digest[:40]}.jaxexport"
