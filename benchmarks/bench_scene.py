@@ -2,7 +2,7 @@
 
 Run:  OPENBLAS_NUM_THREADS=1 python benchmarks/bench_scene.py [--scenes bunny torus]
       OPENBLAS_NUM_THREADS=1 python benchmarks/bench_scene.py --phases builtin:torus [--eig-slice 0]
-          [--sdf-steps 1000] [--grid-band 0]
+          [--sdf-steps 600] [--grid-band 0]
 Prints one line per measurement. Uses a fresh temporary cache dir (cold = empty cache).
 ``--phases SPEC``: one cold preparation of a scene spec (as ``tsvec plan --scene``) including its
 SDF and SDF grid, each phase's wall and CPU seconds and the load average; the options switch the

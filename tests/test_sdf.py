@@ -38,7 +38,7 @@ MESH_DIR = Path(
 
 # Small sphere config: 600 steps of a 64-wide net (a few seconds on 2 cores).
 SPHERE_CFG = SdfConfig(width=64, depth=4, steps=600, batch=512, seed=0)
-# Bunny config: the default (600 steps of the 4 x 128 network, batch 512): the accuracy that
+# Bunny config: the default (1000 steps of the 4 x 128 network, batch 512): the accuracy that
 # docs/sdf.md promises is checked on the settings every scene is trained with.
 BUNNY_CFG = SdfConfig()
 # Tiny config for the cache tests (they check bookkeeping, not quality).

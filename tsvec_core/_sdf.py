@@ -75,8 +75,8 @@ class SdfConfig:
 
     Attributes:
         width, depth: hidden width and number of hidden layers.
-        steps: Adam steps (600: the documented accuracy with margin in 40 % less time than the
-            1000 used before, docs/sdf.md). batch: surface points per step.
+        steps: Adam steps (1000; 600 keeps the documented accuracy in 40 % less time but fits
+            worse, docs/sdf.md). batch: surface points per step.
         lr: initial learning rate, cosine-decayed to ``lr * lr_final_ratio`` over ``steps``.
         normal_weight (τ), eikonal_weight (λ): loss weights (see module docstring).
         seed: PRNG seed (init, sampling, held-out split).
@@ -90,7 +90,7 @@ class SdfConfig:
 
     width: int = 128
     depth: int = 4
-    steps: int = 600
+    steps: int = 1000
     batch: int = 512
     lr: float = 5e-3
     lr_final_ratio: float = 0.01
