@@ -49,11 +49,14 @@ def test_plan_same_with_and_without_cache(tmp_path, method):
     problem = _problem()
     plain = plan(problem, _config(method))
     tsvec_core.set_executable_cache(tmp_path / "executables")
+    programs = (tsvec_core.METHODS[method].init, tsvec_core.METHODS[method].chunk)
     try:
+        for f in programs:  # what an earlier test of the same shapes left in memory
+            f._programs.clear()
         stored = plan(problem, _config(method))  # exports and stores
         entries = sorted(p.name for p in (tmp_path / "executables").iterdir())
         # A later process: nothing in memory, the entries on disk.
-        for f in (tsvec_core.METHODS[method].init, tsvec_core.METHODS[method].chunk):
+        for f in programs:
             f._programs.clear()
         loaded = plan(problem, _config(method))
     finally:
