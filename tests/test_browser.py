@@ -124,8 +124,21 @@ def test_studio_in_browser(studio):
                 (tabs.nth(i).get_attribute("title") or "").strip() for i in range(tabs.count())
             ]
             assert names[: len(want)] == want, names
-            boxes = [tabs.nth(i).bounding_box() for i in range(len(want))]
-            assert max(b["y"] for b in boxes) - min(b["y"] for b in boxes) < 2, boxes
+            # All tabs' tops in one snapshot of the layout (measured one by one, the panel above
+            # them could change height in between), waited for while the panel settles.
+            tops_js = "n => [...document.querySelectorAll('[role=tab]')].slice(0, n)" + (
+                ".map(e => e.getBoundingClientRect().top)"
+            )
+            tops: list = []
+
+            def one_row():
+                tops[:] = page.evaluate(tops_js, len(want))
+                return len(tops) == len(want) and max(tops) - min(tops) < 2
+
+            try:
+                _wait(one_row, 10, "the tabs on one row")
+            except AssertionError as e:
+                raise AssertionError(f"{e}: tab tops {tops}") from None
             # The hidden tab reporter (app/studio/tabs.py) says which tab this browser shows.
             client = _wait(
                 lambda: next(iter(studio.server.get_clients().values()), None), 10, "client"
