@@ -146,6 +146,14 @@ class Views:
         self.session.cap_runs(
             max(1, int(self.options.max_runs)), float(self.options.max_runs_mb) * 1e6
         )
+        with self.session.lock:
+            live = self.session.live
+        if live is not None and live.job_id != run.job_id:
+            # A newer plan already streams (this run was cancelled by it, and its event came
+            # after the new plan's first drawing): list this run, but do not draw it over the
+            # live plan, whose own result replaces the drawing when it ends.
+            self._run_list(select_run=None)
+            return
         render.clear_plan(self.server.scene)
         if not run.cancelled:
             self.ui.plan_progress.value = 100.0
