@@ -76,31 +76,16 @@ def run_bench(
             stream.write(f"resume: {len(skipped)} runs already in {out}/runs\n")
     # Every run's settings up front: bad options fail before anything runs.
     configs = {x: run_config(profile, x[1], x[0], x[2], overrides) for x in todo}
+    # The same run description for both executors.
+    job = dict(
+        profile=profile, out=out, steps=T, data_dir=data_dir, stream=stream, sdf_eval=sdf_eval
+    )
     if ray is not None:
         from app.bench_ray import run_on_ray
 
-        run_on_ray(
-            todo,
-            configs,
-            profile=profile,
-            out=out,
-            steps=T,
-            data_dir=data_dir,
-            stream=stream,
-            sdf_eval=sdf_eval,
-            **ray,
-        )
+        run_on_ray(todo, configs, **job, **ray)
     else:
-        _run_in_process(
-            todo,
-            configs,
-            profile=profile,
-            out=out,
-            steps=T,
-            data_dir=data_dir,
-            stream=stream,
-            sdf_eval=sdf_eval,
-        )
+        _run_in_process(todo, configs, **job)
     records = load_records(out)
     write_outputs(out, records, profile=profile, scenes=scenes, data_dir=data_dir, stream=stream)
     return records
