@@ -94,20 +94,26 @@ def band_cholesky(band: jax.Array) -> BandFactor:
     """Factor an SPD block band (T, 3, 6, 6)."""
     T = band.shape[0]
     D, E = _pair_blocks(band)
+    eye = jnp.eye(12, dtype=band.dtype)
 
-    def step(L_prev, inputs):
+    # Each block's inverse is taken in the scan, one 12×12 triangular solve at a time: a
+    # batched solve over all T/2 blocks would be split by jaxlib's LAPACK kernel across the
+    # CPU thread pool, which deadlocks when several host devices run at once (_devices.py).
+    def factor(S_k):
+        L_k = jnp.linalg.cholesky(S_k)
+        return L_k, jax.scipy.linalg.solve_triangular(L_k, eye, lower=True)
+
+    def step(Linv_prev, inputs):
         D_k, E_prev = inputs
-        # C_k = E_{k-1}ᵀ L_{k-1}^{-T}
-        C_k = jax.scipy.linalg.solve_triangular(L_prev, E_prev, lower=True).T
-        L_k = jnp.linalg.cholesky(D_k - C_k @ C_k.T)
-        return L_k, (L_k, C_k)
+        C_k = (Linv_prev @ E_prev).T  # E_{k-1}ᵀ L_{k-1}^{-T}
+        L_k, Linv_k = factor(D_k - C_k @ C_k.T)
+        return Linv_k, (L_k, Linv_k, C_k)
 
-    L0 = jnp.linalg.cholesky(D[0])
-    _, (Ls, Cs) = jax.lax.scan(step, L0, (D[1:], E[:-1]))
+    L0, Linv0 = factor(D[0])
+    _, (Ls, Linvs, Cs) = jax.lax.scan(step, Linv0, (D[1:], E[:-1]))
     L = jnp.concatenate([L0[None], Ls], axis=0)
+    Linv = jnp.concatenate([Linv0[None], Linvs], axis=0)
     C = jnp.concatenate([jnp.zeros_like(L0)[None], Cs], axis=0)
-    eye = jnp.broadcast_to(jnp.eye(12, dtype=L.dtype), L.shape)
-    Linv = jax.vmap(lambda a, b: jax.scipy.linalg.solve_triangular(a, b, lower=True))(L, eye)
     return BandFactor(L=L, Linv=Linv, C=C, T=T)
 
 
