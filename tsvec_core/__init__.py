@@ -8,6 +8,8 @@ each; this module re-exports the public API.
 
 from ._compiled import executable_cache as executable_cache
 from ._compiled import set_executable_cache as set_executable_cache
+from ._devices import ENV_CPU_DEVICES as ENV_CPU_DEVICES
+from ._devices import use_cpu_devices as use_cpu_devices
 from ._energy import Linearization as Linearization
 from ._energy import Residuals as Residuals
 from ._energy import energy as energy

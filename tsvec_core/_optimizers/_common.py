@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import jax_dataclasses as jdc
 
 from .. import _energy
+from .._devices import particle_map, settle_particles
 from .._problem import Problem
 
 # Particles are processed one after the other inside lax.map (batch_size=None): the ergodic
@@ -25,16 +26,16 @@ STEIN_BATCH = 4
 
 def batched_energy(problem: Problem, Xs: jax.Array) -> jax.Array:
     """V for every trajectory, Xs (N, T, 7) -> (N,)."""
-    return jax.lax.map(lambda X: _energy.energy(problem, X), Xs, batch_size=MAP_BATCH)
+    return particle_map(lambda X: _energy.energy(problem, X), Xs, batch_size=MAP_BATCH)
 
 
 def batched_terms(problem: Problem, Xs: jax.Array) -> dict[str, jax.Array]:
     """Energy terms for every trajectory, dict of (N,)."""
-    return jax.lax.map(lambda X: _energy.energy_terms(problem, X), Xs, batch_size=MAP_BATCH)
+    return particle_map(lambda X: _energy.energy_terms(problem, X), Xs, batch_size=MAP_BATCH)
 
 
 def batched_linearize(problem: Problem, Xs: jax.Array) -> _energy.Linearization:
-    return jax.lax.map(lambda X: _energy.linearize(problem, X), Xs, batch_size=MAP_BATCH)
+    return particle_map(lambda X: _energy.linearize(problem, X), Xs, batch_size=MAP_BATCH)
 
 
 def energies(lin: _energy.Linearization) -> jax.Array:
@@ -127,4 +128,4 @@ def run_chunk(step_fn: Callable[[S], S], state: S, n_steps: jax.Array) -> tuple[
     i, state, hist, bad = jax.lax.while_loop(
         cond, body, (jnp.int32(0), state, hist, jnp.bool_(False))
     )
-    return state, ChunkTrace(V=hist, steps=i, diverged=bad)
+    return settle_particles(state, N), ChunkTrace(V=hist, steps=i, diverged=bad)

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import jax_dataclasses as jdc
 
 from .. import _energy, _lie, _linalg
+from .._devices import particle_map, settle_particles
 from .._problem import Problem
 from ._common import MAP_BATCH, Best, ChunkTrace, batched_linearize, energies, run_chunk
 
@@ -60,7 +61,7 @@ def gn_init(problem: Problem, params: GNParams, X0: jax.Array) -> GNState:
     N = X0.shape[0]
     lin = batched_linearize(problem, X0)
     V = energies(lin)
-    return GNState(
+    state = GNState(
         X=X0,
         V=V,
         best=Best.of(X0, V),
@@ -70,6 +71,7 @@ def gn_init(problem: Problem, params: GNParams, X0: jax.Array) -> GNState:
         iters=jnp.zeros((N,), jnp.int32),
         lin=lin,
     )
+    return settle_particles(state, N)
 
 
 def gn_step_one(problem: Problem, params: GNParams, X, V, mu, done, iters, lin):
@@ -135,7 +137,7 @@ def gn_chunk(
     """
 
     def step(s: GNState) -> GNState:
-        X, V, mu, done, iters, lin = jax.lax.map(
+        X, V, mu, done, iters, lin = particle_map(
             lambda a: gn_step_one(problem, params, *a),
             (s.X, s.V, s.mu, s.done, s.iters, s.lin),
             batch_size=MAP_BATCH,

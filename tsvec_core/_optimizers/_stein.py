@@ -57,6 +57,7 @@ import jax.numpy as jnp
 import jax_dataclasses as jdc
 
 from .. import _energy, _lie, _linalg
+from .._devices import particle_map, settle_particles
 from .._problem import Problem
 from . import _pairs
 from ._common import (
@@ -124,7 +125,7 @@ def stein_init(problem: Problem, params: SteinParams, X0: jax.Array) -> SteinSta
     lin = batched_linearize(problem, X0)
     V = energies(lin)
     best = jnp.min(jnp.where(jnp.isfinite(V), V, jnp.inf))
-    return SteinState(
+    state = SteinState(
         X=X0,
         V=V,
         best=Best.of(X0, V),
@@ -138,6 +139,7 @@ def stein_init(problem: Problem, params: SteinParams, X0: jax.Array) -> SteinSta
         interaction=jnp.asarray(1.0, X0.dtype),
         lin=lin,
     )
+    return settle_particles(state, N)
 
 
 def _directions(params: SteinParams, Xc: jax.Array, gc: jax.Array, j: jax.Array, beta):
@@ -164,27 +166,31 @@ def _directions(params: SteinParams, Xc: jax.Array, gc: jax.Array, j: jax.Array,
     return phi, g_hat, k
 
 
-def _structured_solve(params, band_all, Je_self, phi, g_hat, k, mu):
+def _kernel_columns(params, g_hat, k):
+    """``κ_j = Σ_i k_ij² / N`` (N,) and the kernel-gradient columns of every particle j's
+    system, ``ĝ_ij / √N`` as (N_j, T, 6, M) (the M strongest when ``kernel_rank`` < N).
+
+    Args: g_hat: 6 arrays (N_j, N_i, T) (components of ĝ_ij); k (N_j, N_i) kernel values.
+    """
     N = k.shape[0]
-    k2 = k**2 / N
-    kappa = jnp.sum(k2)
-    band = jnp.einsum("i,itkab->tkab", k2, band_all)
-    band = _linalg.add_diagonal(band, mu * kappa)
+    kappa = jnp.sum(k**2, axis=-1) / N
     if params.kernel_rank is not None and params.kernel_rank < N:
         # Keep the M largest kernel-gradient columns: the others are ~0 once particles
         # separate, and each costs O(6T·(S+M)) in the capacitance matrix.
-        norms = sum(jnp.sum(c**2, axis=-1) for c in g_hat)
+        norms = sum(jnp.sum(c**2, axis=-1) for c in g_hat)  # (N_j, N_i)
         _, top = jax.lax.top_k(norms, params.kernel_rank)
-        g_hat = tuple(c[top] for c in g_hat)
-    g_cols = jnp.stack([c.T for c in g_hat], axis=1)  # (T, 6, M) columns
+        g_hat = tuple(jnp.take_along_axis(c, top[..., None], axis=1) for c in g_hat)
+    g_cols = jnp.stack([jnp.swapaxes(c, 1, 2) for c in g_hat], axis=2)  # (N, T, 6, M)
+    return kappa, g_cols / jnp.sqrt(N)
+
+
+def _structured_solve(band, Je, g_cols, kappa, phi):
+    """One particle's α (T, 6) from its band (T, 3, 6, 6), J_e (T, 3, S), kernel columns
+    (T, 6, M), κ and φ (T, 6)."""
     # The ergodic columns act on translations only: their ω rows are zeros, written here
     # together with the kernel columns in one pass (no padded (N, T, 6, S) copy of J_e).
     U = jnp.concatenate(
-        [
-            jnp.concatenate([jnp.sqrt(kappa) * Je_self, jnp.zeros_like(Je_self)], axis=1),
-            g_cols / jnp.sqrt(N),
-        ],
-        axis=-1,
+        [jnp.concatenate([jnp.sqrt(kappa) * Je, jnp.zeros_like(Je)], axis=1), g_cols], axis=-1
     )
     return _linalg.solve_banded_lowrank(band, U, phi)
 
@@ -210,33 +216,47 @@ def stein_directions(
         beta: repulsion weight.
 
     Returns: α and ``max_{i≠j} k_ij`` for every j.
+
+    The kernel terms of all pairs are computed together (batched over j); then each
+    particle's system ``(Σ_i k_ij² H_i / N + μ_j κ_j I + Ĝ_j Ĝ_jᵀ / N) α_j = φ_j`` is solved on
+    its own (:func:`_devices.particle_map`: split over the host's devices), as banded plus
+    low-rank: ``Σ_i k_ij² band_i / N + μ_j κ_j I`` plus the columns ``√κ_j (J_e,j, 0)`` and
+    ``ĝ_ij / √N``, where the ergodic part of ``Σ_i k_ij² H_i`` is approximated by particle
+    j's own (docs/optimizers.md).
     """
     N, T = X.shape[:2]
     mu = jnp.full((N,), params.damping, X.dtype) if mu is None else mu
-    if params.preconditioned and params.precond == "exact":
+    Xc, gc = _pairs.to_components(X), _pairs.to_components(g)
+    # phi (N, T, 6); g_hat: 6 × (N_j, N_i, T); k (N_j, N_i)
+    phi, g_hat, k = jax.vmap(lambda j: _directions(params, Xc, gc, j, beta))(jnp.arange(N))
+    others = jnp.where(jnp.eye(N, dtype=bool), 0.0, k)
+    k_other = jnp.max(others, axis=-1) if N > 1 else jnp.zeros((N,), X.dtype)
+    if not params.preconditioned:
+        return phi, k_other
+    k2 = k**2 / N
+    if params.precond == "exact":
 
         def dense_H(a):
             U = jnp.concatenate([a[1], jnp.zeros_like(a[1])], axis=1).reshape(6 * T, -1)
             return _linalg.band_to_dense(a[0]) + U @ U.T
 
         H_all = jax.lax.map(dense_H, (band_all, Je_all))  # (N, 6T, 6T)
+        Gf = jnp.stack(g_hat, axis=-1).reshape(N, N, -1)  # (N_j, N_i, 6T)
 
-    Xc, gc = _pairs.to_components(X), _pairs.to_components(g)
+        def exact(a):
+            phi_j, k2_j, G_j, mu_j = a
+            S = jnp.einsum("i,iab->ab", k2_j, H_all) + G_j.T @ G_j / N
+            S = S + mu_j * jnp.sum(k2_j) * jnp.eye(6 * T, dtype=X.dtype)
+            return jnp.linalg.solve(S, phi_j.reshape(-1)).reshape(T, 6)
 
-    def per_particle(j):
-        phi, g_hat, k = _directions(params, Xc, gc, j, beta)
-        k_other = jnp.max(jnp.where(jnp.arange(N) == j, 0.0, k)) if N > 1 else jnp.zeros(())
-        if not params.preconditioned:
-            return phi, k_other
-        if params.precond == "exact":
-            k2 = k**2 / N
-            Gf = jnp.stack(g_hat, axis=-1).reshape(N, -1)
-            S = jnp.einsum("i,iab->ab", k2, H_all) + Gf.T @ Gf / N
-            S = S + mu[j] * jnp.sum(k2) * jnp.eye(6 * T, dtype=X.dtype)
-            return jnp.linalg.solve(S, phi.reshape(-1)).reshape(T, 6), k_other
-        return _structured_solve(params, band_all, Je_all[j], phi, g_hat, k, mu[j]), k_other
-
-    return jax.lax.map(per_particle, jnp.arange(N), batch_size=STEIN_BATCH)
+        return particle_map(exact, (phi, k2, Gf, mu), batch_size=STEIN_BATCH), k_other
+    kappa, g_cols = _kernel_columns(params, g_hat, k)
+    bands = jnp.einsum("ji,itkab->jtkab", k2, band_all)  # Σ_i k_ij² band_i / N, every j
+    bands = jax.vmap(_linalg.add_diagonal)(bands, mu * kappa)
+    alpha = particle_map(
+        lambda a: _structured_solve(*a), (bands, Je_all, g_cols, kappa, phi), STEIN_BATCH
+    )
+    return alpha, k_other
 
 
 def stein_update(
@@ -275,7 +295,7 @@ def _stein_phase(problem: Problem, state: SteinState, params: SteinParams) -> St
 
 
 def _polish_phase(problem: Problem, state: SteinState, params: SteinParams) -> SteinState:
-    X, V, mu, done, _, lin = jax.lax.map(
+    X, V, mu, done, _, lin = particle_map(
         lambda a: gn_step_one(problem, params.gn, *a),
         (state.X, state.V, state.mu, state.gn_done, jnp.zeros_like(state.V, jnp.int32), state.lin),
         batch_size=MAP_BATCH,

@@ -1,0 +1,112 @@
+"""Particles split over several host devices (tsvec_core._devices): same plans as one device,
+no deadlock in the LAPACK-backed solves, one compile per chunk, and the device-count setting.
+
+The split runs in subprocesses: JAX fixes its device count when its backend starts, and this
+test process has started it with one device."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tsvec_core import ENV_CPU_DEVICES, TsvecInputError, use_cpu_devices
+from tsvec_core._devices import particle_map, settle_particles
+
+_CHILD = r"""
+import json, sys
+from tsvec_core import use_cpu_devices
+use_cpu_devices()
+import jax
+import numpy as np
+from tsvec_core import PlanConfig, plan
+from tsvec_core._optimizers import _registry
+from tsvec_core._synthetic import sphere_problem
+
+prob, _ = sphere_problem(n_points=900, n_modes=24, steps=24, knn_k=12)
+out = {"devices": jax.device_count()}
+for method, n in (("tsvec", 5), ("tsvec", 4), ("batch-gn", 3), ("gn", 1)):
+    for iters in (1, 40):
+        cfg = PlanConfig.paper(method, n_particles=n, iters=iters, report_every=0.05, seed=3)
+        res = plan(prob, cfg)
+        out[f"{method}-{n}-{iters}"] = {
+            "V": res.V.tolist(), "iterations": res.iterations, "status": res.status,
+            "best": res.best_poses.tolist(),
+        }
+out["chunk_compiles"] = _registry._stein_chunk._jit._cache_size()
+print(json.dumps(out))
+"""
+
+
+def _run_child(devices: int) -> dict:
+    env = {**os.environ, ENV_CPU_DEVICES: str(devices)}
+    env.pop("XLA_FLAGS", None)
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", _CHILD],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=600,
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"planning with {devices} CPU devices hung (deadlock in the device split?)")
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def runs() -> tuple[dict, dict]:
+    return _run_child(1), _run_child(2)
+
+
+def test_two_devices_plan_like_one(runs):
+    one, two = runs
+    assert one["devices"] == 1 and two["devices"] == 2
+    for run in ("tsvec-5", "tsvec-4", "batch-gn-3", "gn-1"):
+        # One iteration: the same arithmetic up to float32 rounding, which the damped solves
+        # amplify (XLA groups the work differently: one device solves the Stein systems four
+        # at a time and splits its matrix products over both cores, two devices one by one).
+        a, b = one[f"{run}-1"], two[f"{run}-1"]
+        np.testing.assert_allclose(b["V"], a["V"], rtol=1e-3, err_msg=run)
+        pos_a, pos_b = np.asarray(a["best"])[:, 4:], np.asarray(b["best"])[:, 4:]
+        assert np.abs(pos_a - pos_b).max() < 1e-3, run
+        # Forty: rounding differences grow along the particles' paths (as between any two
+        # builds), the plans stay equally good.
+        a, b = one[f"{run}-40"], two[f"{run}-40"]
+        assert a["status"] == b["status"], run
+        assert min(b["V"]) == pytest.approx(min(a["V"]), rel=0.02), run
+        assert abs(a["iterations"] - b["iterations"]) <= 5, run
+
+
+def test_each_chunk_compiles_once_per_layout(runs):
+    one, two = runs
+    # tsvec at N = 5 and N = 4: two shapes, so two programs; the init's state and the chunk's
+    # own state have one layout (a second layout would compile the chunk again).
+    assert one["chunk_compiles"] == 2
+    assert two["chunk_compiles"] == 2
+
+
+def test_particle_map_is_lax_map_on_one_device():
+    xs = jnp.arange(15.0).reshape(5, 3)
+    shift = jnp.float32(2.0)
+    got = jax.jit(lambda x: particle_map(lambda r: (r * shift).sum(), x, batch_size=2))(xs)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(xs * 2).sum(axis=1))
+    tree = {"a": xs, "b": jnp.zeros(())}
+    assert settle_particles(tree, 5) is tree
+
+
+def test_device_count_setting(monkeypatch):
+    monkeypatch.setenv(ENV_CPU_DEVICES, "two")
+    with pytest.raises(TsvecInputError, match=ENV_CPU_DEVICES):
+        use_cpu_devices()
+    monkeypatch.delenv(ENV_CPU_DEVICES)
+    # This process's backend has started: the call changes nothing and says what there is.
+    jax.devices()
+    assert use_cpu_devices(4) == jax.device_count("cpu") == 1
