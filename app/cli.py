@@ -451,6 +451,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0 if argv else 2
     cmd, rest = argv[0], argv[1:]
     try:
+        if cmd in ("plan", "serve", "bench"):
+            # Before JAX starts: the CPU as one device per core, so that the per-particle
+            # loops run on all of them (tsvec_core._devices; $TSVEC_CPU_DEVICES, 1 = off).
+            from tsvec_core import use_cpu_devices
+
+            use_cpu_devices()
         if cmd == "plan":
             return plan_main(rest)
         if cmd == "serve":

@@ -1,13 +1,14 @@
 """Core timings on bunny (T = 200) beside issue 11's goals and the authors' code on this machine.
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_core.py [--scene bunny] [--particles 16 100]
-        [--variants paper robust] [--sdf-eval grid network]
+        [--variants paper robust] [--sdf-eval grid network] [--cpu-devices 1 2]
 
 Measured: r + J for 100 trajectories; GN to convergence; TSVEC seconds per iteration at each
 particle count and update variant (the *marginal* cost: two runs of ``iters`` and ``3·iters``
 iterations, the difference divided by ``2·iters``, so start-up and the final report are not
 spread over the iterations); the first compile; peak memory. Each measurement runs in a fresh
-subprocess so that its peak resident memory is its own.
+subprocess so that its peak resident memory is its own, with the CPU presented to JAX as
+``--cpu-devices`` devices (default: one per core, as ``tsvec plan`` does; 1 = one device).
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ def _peak_mb() -> float:
 
 
 def _child(kind: str, scene_name: str, steps: int, n: int, iters: int, variant: str, ev: str):
+    from tsvec_core import use_cpu_devices
+
+    use_cpu_devices()
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -86,9 +90,15 @@ def _child(kind: str, scene_name: str, steps: int, n: int, iters: int, variant: 
     )
 
 
-def _run(*args) -> dict | None:
+def _run(devices: int | None, *args) -> dict | None:
+    env = dict(os.environ)
+    if devices is not None:
+        env["TSVEC_CPU_DEVICES"] = str(devices)
     out = subprocess.run(
-        [sys.executable, __file__, "--child", *map(str, args)], capture_output=True, text=True
+        [sys.executable, __file__, "--child", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=env,
     )
     if out.returncode != 0:
         print("FAILED", args, out.stderr[-2000:])
@@ -104,6 +114,7 @@ def main() -> int:
     ap.add_argument("--iters", type=int, default=5)
     ap.add_argument("--variants", nargs="+", default=["paper", "robust"])
     ap.add_argument("--sdf-eval", nargs="+", default=["grid"], choices=["grid", "network"])
+    ap.add_argument("--cpu-devices", type=int, nargs="+", default=[None])
     ap.add_argument("--child", nargs=7)
     a = ap.parse_args()
     if a.child:
@@ -111,36 +122,40 @@ def main() -> int:
         print(json.dumps(_child(kind, scene, int(steps), int(n), int(iters), variant, ev)))
         return 0
     print(f"scene {a.scene}, T={a.steps}, load average {os.getloadavg()}")
-    print("| measurement | SDF | ours | goal | authors' code (this CPU) | paper (GPU) |")
-    print("|---|---|---|---|---|---|")
+    print("| measurement | SDF | devices | ours | goal | authors' code (this CPU) | paper (GPU) |")
+    print("|---|---|---|---|---|---|---|")
     for ev in a.sdf_eval:
-        r = _run("rj", a.scene, a.steps, 100, 1, "paper", ev)
-        if r:
-            print(
-                f"| r + J, 100 × {a.steps} poses | {ev} | {r['seconds']:.3f} s "
-                f"(peak {r['peak_mb']:.0f} MB) | ≤ {GOALS['rj']} s | – | – |"
-            )
-        r = _run("gn", a.scene, a.steps, 1, 500, "paper", ev)
-        if r:
-            print(
-                f"| GN to {r['status']} | {ev} | {r['seconds']:.2f} s, {r['iterations']} its, "
-                f"V={r['V']:.4g} | ≤ {GOALS['gn']} s | 21–32 its × 0.31 s | – |"
-            )
-        for variant in a.variants:
-            for n in a.particles:
-                r = _run("tsvec", a.scene, a.steps, n, a.iters, variant, ev)
-                if not r:
-                    continue
-                goal = f"≤ {GOALS[n]} s" if n in GOALS else "–"
-                auth = AUTHORS.get(n)
-                auth_s = f"{auth} s" if auth else ("fails" if n in AUTHORS else "–")
-                gpu = f"{PAPER_GPU[n]} s" if n in PAPER_GPU else "–"
+        for dev in a.cpu_devices:
+            d = "all cores" if dev is None else str(dev)
+            r = _run(dev, "rj", a.scene, a.steps, 100, 1, "paper", ev)
+            if r:
                 print(
-                    f"| TSVEC ({variant}) N = {n} | {ev} | {r['per_iter']:.3f} s/it "
-                    f"(start+report {r['fixed_s']:.1f} s, first compile {r['compile_s']:.0f} s, "
-                    f"peak {r['peak_mb']:.0f} MB) | {goal} | {auth_s} | {gpu} |",
-                    flush=True,
+                    f"| r + J, 100 × {a.steps} poses | {ev} | {d} | {r['seconds']:.3f} s "
+                    f"(peak {r['peak_mb']:.0f} MB) | ≤ {GOALS['rj']} s | – | – |"
                 )
+            r = _run(dev, "gn", a.scene, a.steps, 1, 500, "paper", ev)
+            if r:
+                print(
+                    f"| GN to {r['status']} | {ev} | {d} | {r['seconds']:.2f} s, "
+                    f"{r['iterations']} its, V={r['V']:.4g} | ≤ {GOALS['gn']} s | "
+                    "21–32 its × 0.31 s | – |"
+                )
+            for variant in a.variants:
+                for n in a.particles:
+                    r = _run(dev, "tsvec", a.scene, a.steps, n, a.iters, variant, ev)
+                    if not r:
+                        continue
+                    goal = f"≤ {GOALS[n]} s" if n in GOALS else "–"
+                    auth = AUTHORS.get(n)
+                    auth_s = f"{auth} s" if auth else ("fails" if n in AUTHORS else "–")
+                    gpu = f"{PAPER_GPU[n]} s" if n in PAPER_GPU else "–"
+                    print(
+                        f"| TSVEC ({variant}) N = {n} | {ev} | {d} | {r['per_iter']:.3f} s/it "
+                        f"(start+report {r['fixed_s']:.1f} s, first compile "
+                        f"{r['compile_s']:.0f} s, peak {r['peak_mb']:.0f} MB) | {goal} | "
+                        f"{auth_s} | {gpu} |",
+                        flush=True,
+                    )
     return 0
 
 

@@ -43,6 +43,9 @@ def main() -> int:
     ap.add_argument("--shots", default="artifacts/user", help="screenshot folder")
     ap.add_argument("--dabs", type=int, default=8, help="brush dabs in the painted band")
     a = ap.parse_args()
+    from tsvec_core import use_cpu_devices
+
+    use_cpu_devices()  # as `tsvec serve` does (one JAX device per core)
     import numpy as np
     from playwright.sync_api import sync_playwright
 
@@ -54,6 +57,7 @@ def main() -> int:
     from app.studio.server import Studio, StudioOptions
 
     defaults.enable_jax_cache()  # as `tsvec serve` does
+    defaults.enable_executable_cache()
 
     shots = Path(a.shots)
     shots.mkdir(parents=True, exist_ok=True)

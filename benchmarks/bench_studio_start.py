@@ -21,6 +21,9 @@ if "--cold" in sys.argv:
     os.environ["TSVEC_JAX_CACHE"] = os.path.join(cold, "jax")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 t0 = time.monotonic()
+from tsvec_core import use_cpu_devices  # noqa: E402
+
+use_cpu_devices()  # as `tsvec serve` does (one JAX device per core)
 from app import defaults  # noqa: E402
 from app.studio.server import Studio, StudioOptions  # noqa: E402
 
