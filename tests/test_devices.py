@@ -43,13 +43,35 @@ out["chunk_compiles"] = _registry._stein_chunk._jit._cache_size()
 print(json.dumps(out))
 """
 
+# The executable cache (tsvec_core._compiled) with split programs: stored, then found by a
+# fresh process, and called (a split program called like a one-device one is refused, and
+# the cache would fall back to tracing every time).
+_CACHED_CHILD = r"""
+import json, sys
+from tsvec_core import use_cpu_devices, set_executable_cache
+use_cpu_devices()
+import jax
+from tsvec_core import PlanConfig, plan
+from tsvec_core._optimizers import _registry
+from tsvec_core._synthetic import sphere_problem
 
-def _run_child(devices: int) -> dict:
+set_executable_cache(sys.argv[1])
+prob, _ = sphere_problem(n_points=900, n_modes=24, steps=24, knn_k=12)
+res = plan(prob, PlanConfig.paper("tsvec", n_particles=4, iters=3, seed=3))
+used = {
+    name: [p is not None for p in fn._programs.values()]
+    for name, fn in (("init", _registry._stein_init), ("chunk", _registry._stein_chunk))
+}
+print(json.dumps({"devices": jax.device_count(), "used": used, "V": res.V.tolist()}))
+"""
+
+
+def _run_child(devices: int, code: str = _CHILD, *args: str) -> dict:
     env = {**os.environ, ENV_CPU_DEVICES: str(devices)}
     env.pop("XLA_FLAGS", None)
     try:
         out = subprocess.run(
-            [sys.executable, "-c", _CHILD],
+            [sys.executable, "-c", code, *args],
             capture_output=True,
             text=True,
             env=env,
@@ -91,6 +113,17 @@ def test_each_chunk_compiles_once_per_layout(runs):
     # own state have one layout (a second layout would compile the chunk again).
     assert one["chunk_compiles"] == 2
     assert two["chunk_compiles"] == 2
+
+
+def test_split_programs_are_cached_and_used(tmp_path):
+    first = _run_child(2, _CACHED_CHILD, str(tmp_path))
+    stored = sorted(p.name.split("-")[0] for p in tmp_path.glob("*.jaxexport"))
+    assert "stein_init" in stored and "stein_chunk" in stored
+    second = _run_child(2, _CACHED_CHILD, str(tmp_path))
+    for run in (first, second):
+        assert run["devices"] == 2
+        assert run["used"] == {"init": [True], "chunk": [True]}, run["used"]
+    assert second["V"] == first["V"]
 
 
 def test_particle_map_is_lax_map_on_one_device():

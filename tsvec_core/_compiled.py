@@ -46,6 +46,8 @@ from typing import Any
 import jax
 import numpy as np
 
+from ._devices import particle_mesh
+
 #: Bump when the entry format or the key changes meaning.
 _FORMAT = 1
 #: Configuration options that do not change an executable (caching, logging, debugging output).
@@ -223,7 +225,10 @@ class CachedJit:
         if loaded is None:
             return None
         exported, out_tree = loaded
-        return jax.jit(exported.call), out_tree
+        if exported.nr_devices == 1:
+            return jax.jit(exported.call), out_tree
+        call = _split_call(exported, leaves)
+        return None if call is None else (call, out_tree)
 
     def _export(self, path: Path, key: str, treedef, leaves: list) -> Any:
         """Trace and export ``fun`` for these arguments (flat in, flat out) and store it."""
@@ -253,6 +258,27 @@ class CachedJit:
             return None
         _write(path, blob)
         return exported, out_trees[-1]
+
+
+def _split_call(exported: Any, leaves: list) -> Callable[..., Any] | None:
+    """The call of a program split over several devices (_devices.particle_map), or None.
+
+    Arguments already laid out on the devices keep their layout; the others (uncommitted, on
+    one device) are given to every device: called with those alone, the call would be placed
+    on one device, which such a program refuses.
+    """
+    mesh = particle_mesh()
+    if mesh is None or mesh.size != exported.nr_devices:
+        return None
+    whole = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+
+    def layout(x):
+        sh = getattr(x, "sharding", None)
+        if isinstance(sh, jax.sharding.NamedSharding) and sh.mesh == mesh:
+            return sh
+        return whole
+
+    return jax.jit(exported.call, in_shardings=tuple(layout(x) for x in leaves))
 
 
 def _load(path: Path, key: str) -> Any:
