@@ -88,7 +88,9 @@ def enable_jax_cache(path: str | os.PathLike | None = None) -> Path | None:
         import jax
 
         jax.config.update("jax_compilation_cache_dir", str(folder))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+        # Every program, also those compiled in under a second: a warm start of the studio
+        # compiled ~1.4 s of small ones (snapshot terms, metrics, state slices) each time.
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     except Exception:  # an old jax without these options: run without the cache
         return None
     return folder

@@ -33,7 +33,7 @@ studio = Studio(StudioOptions(data_dir=tempfile.mkdtemp(prefix="tsvec-cold-data-
 studio.wait_scene_ready(900)
 t_scene = time.monotonic() - t0
 while studio.session.warm_seconds is None and time.monotonic() - t0 < 900:
-    time.sleep(0.5)
+    time.sleep(0.02)
 t_warm = time.monotonic() - t0
 cpu = sum(os.times()[:4])  # user + system, of this process and its waited-for children
 kind = "cold" if "--cold" in sys.argv else "warm"
