@@ -126,13 +126,14 @@ def test_split_programs_are_cached_and_used(tmp_path):
     assert second["V"] == first["V"]
 
 
-def test_particle_map_is_lax_map_on_one_device():
+def test_particle_map_is_lax_map():
     xs = jnp.arange(15.0).reshape(5, 3)
     shift = jnp.float32(2.0)
     got = jax.jit(lambda x: particle_map(lambda r: (r * shift).sum(), x, batch_size=2))(xs)
     np.testing.assert_array_equal(np.asarray(got), np.asarray(xs * 2).sum(axis=1))
     tree = {"a": xs, "b": jnp.zeros(())}
-    assert settle_particles(tree, 5) is tree
+    if jax.device_count() == 1:  # this process's usual backend: nothing to split
+        assert settle_particles(tree, 5) is tree
 
 
 def test_device_count_setting(monkeypatch):
@@ -141,5 +142,5 @@ def test_device_count_setting(monkeypatch):
         use_cpu_devices()
     monkeypatch.delenv(ENV_CPU_DEVICES)
     # This process's backend has started: the call changes nothing and says what there is.
-    jax.devices()
-    assert use_cpu_devices(4) == jax.device_count("cpu") == 1
+    n = len(jax.devices("cpu"))
+    assert use_cpu_devices(n + 3) == n
