@@ -454,9 +454,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if cmd in ("plan", "serve", "bench"):
             # Before JAX starts: the CPU as one device per core, so that the per-particle
             # loops run on all of them (tsvec_core._devices; $TSVEC_CPU_DEVICES, 1 = off).
+            # The studio leaves one core to the browser and its drawing: on 2 cores with a
+            # local browser (software WebGL) a default plan took 13.6 s on two devices
+            # against 11.3 s on one (first particles 1.3 s against 0.5 s; docs/app.md).
             from tsvec_core import use_cpu_devices
 
-            use_cpu_devices()
+            use_cpu_devices(spare=1 if cmd == "serve" else 0)
         if cmd == "plan":
             return plan_main(rest)
         if cmd == "serve":

@@ -45,7 +45,7 @@ def main() -> int:
     a = ap.parse_args()
     from tsvec_core import use_cpu_devices
 
-    use_cpu_devices()  # as `tsvec serve` does (one JAX device per core)
+    use_cpu_devices(spare=1)  # as `tsvec serve` does (one core left to the browser)
     import numpy as np
     from playwright.sync_api import sync_playwright
 

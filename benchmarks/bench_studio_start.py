@@ -23,7 +23,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 t0 = time.monotonic()
 from tsvec_core import use_cpu_devices  # noqa: E402
 
-use_cpu_devices()  # as `tsvec serve` does (one JAX device per core)
+use_cpu_devices(spare=1)  # as `tsvec serve` does (one core left to the browser)
 from app import defaults  # noqa: E402
 from app.studio.server import Studio, StudioOptions  # noqa: E402
 

@@ -44,9 +44,10 @@ def _cpus() -> int:
         return os.cpu_count() or 1
 
 
-def use_cpu_devices(n: int | None = None) -> int:
+def use_cpu_devices(n: int | None = None, *, spare: int = 0) -> int:
     """Present the CPU to JAX as ``n`` devices (default ``$TSVEC_CPU_DEVICES``, else the CPUs
-    this process may use), so that :func:`particle_map` spreads particles over them.
+    this process may use less ``spare``, at least one), so that :func:`particle_map` spreads
+    particles over them.
 
     Must run before JAX creates its CPU backend (before the first computation or
     ``jax.devices()``); later, or when the user configured the count already (JAX's
@@ -56,7 +57,7 @@ def use_cpu_devices(n: int | None = None) -> int:
     if n is None:
         env = os.environ.get(ENV_CPU_DEVICES, "").strip()
         try:
-            n = int(env) if env else _cpus()
+            n = int(env) if env else _cpus() - spare
         except ValueError:
             raise TsvecInputError(f"{ENV_CPU_DEVICES}={env!r} must be a whole number") from None
     n = max(int(n), 1)
