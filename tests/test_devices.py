@@ -144,3 +144,17 @@ def test_device_count_setting(monkeypatch):
     # This process's backend has started: the call changes nothing and says what there is.
     n = len(jax.devices("cpu"))
     assert use_cpu_devices(n + 3) == n
+
+
+@pytest.mark.parametrize("spare", [0, 1, 64])
+def test_default_count_is_the_cpus_less_spare(spare):
+    code = (
+        "import os; from tsvec_core import use_cpu_devices; "
+        f"n = use_cpu_devices(spare={spare}); import jax; "
+        "print(n, jax.device_count(), len(os.sched_getaffinity(0)))"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in (ENV_CPU_DEVICES, "XLA_FLAGS")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    n, devices, cpus = map(int, out.stdout.split())
+    assert n == devices == max(1, cpus - spare)
