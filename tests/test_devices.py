@@ -105,7 +105,9 @@ def test_two_devices_plan_like_one(runs):
         # the other "max_iters"), so only the quality is compared.
         a, b = one[f"{run}-40"], two[f"{run}-40"]
         assert {a["status"], b["status"]} <= {"converged", "max_iters"}, run
-        assert min(b["V"]) == pytest.approx(min(a["V"]), rel=0.02), run
+        # (10 %: chaotic growth of rounding differences moved the pot's default plan by 15 %
+        # after 100 iterations, docs/optimizers.md; a broken split is off by far more.)
+        assert min(b["V"]) == pytest.approx(min(a["V"]), rel=0.1), run
 
 
 def test_each_chunk_compiles_once_per_layout(runs):
