@@ -52,12 +52,11 @@ def add_diagonal(band: jax.Array, mu: jax.Array) -> jax.Array:
 class BandFactor:
     """Block Cholesky factor of a pair-grouped block-tridiagonal matrix.
 
-    ``L`` (n, 12, 12) diagonal factors, ``Linv`` their inverses (solves become small matmuls,
+    ``Linv`` (n, 12, 12) the inverses of the diagonal factors (solves become small matmuls,
     which XLA's CPU backend runs far faster than many tiny triangular solves), ``C`` (n, 12, 12)
     sub-diagonal blocks (C[0] unused), ``T`` (static) the original number of waypoints.
     """
 
-    L: jax.Array
     Linv: jax.Array
     C: jax.Array
     T: jdc.Static[int]
@@ -99,22 +98,21 @@ def band_cholesky(band: jax.Array) -> BandFactor:
     # Each block's inverse is taken in the scan, one 12×12 triangular solve at a time: a
     # batched solve over all T/2 blocks would be split by jaxlib's LAPACK kernel across the
     # CPU thread pool, which deadlocks when several host devices run at once (_devices.py).
-    def factor(S_k):
+    def factor_inverse(S_k):
         L_k = jnp.linalg.cholesky(S_k)
-        return L_k, jax.scipy.linalg.solve_triangular(L_k, eye, lower=True)
+        return jax.scipy.linalg.solve_triangular(L_k, eye, lower=True)
 
     def step(Linv_prev, inputs):
         D_k, E_prev = inputs
         C_k = (Linv_prev @ E_prev).T  # E_{k-1}ᵀ L_{k-1}^{-T}
-        L_k, Linv_k = factor(D_k - C_k @ C_k.T)
-        return Linv_k, (L_k, Linv_k, C_k)
+        Linv_k = factor_inverse(D_k - C_k @ C_k.T)
+        return Linv_k, (Linv_k, C_k)
 
-    L0, Linv0 = factor(D[0])
-    _, (Ls, Linvs, Cs) = jax.lax.scan(step, Linv0, (D[1:], E[:-1]))
-    L = jnp.concatenate([L0[None], Ls], axis=0)
+    Linv0 = factor_inverse(D[0])
+    _, (Linvs, Cs) = jax.lax.scan(step, Linv0, (D[1:], E[:-1]))
     Linv = jnp.concatenate([Linv0[None], Linvs], axis=0)
-    C = jnp.concatenate([jnp.zeros_like(L0)[None], Cs], axis=0)
-    return BandFactor(L=L, Linv=Linv, C=C, T=T)
+    C = jnp.concatenate([jnp.zeros_like(Linv0)[None], Cs], axis=0)
+    return BandFactor(Linv=Linv, C=C, T=T)
 
 
 def _pairs(b: jax.Array) -> jax.Array:

@@ -29,11 +29,6 @@ def batched_energy(problem: Problem, Xs: jax.Array) -> jax.Array:
     return particle_map(lambda X: _energy.energy(problem, X), Xs, batch_size=MAP_BATCH)
 
 
-def batched_terms(problem: Problem, Xs: jax.Array) -> dict[str, jax.Array]:
-    """Energy terms for every trajectory, dict of (N,)."""
-    return particle_map(lambda X: _energy.energy_terms(problem, X), Xs, batch_size=MAP_BATCH)
-
-
 def batched_linearize(problem: Problem, Xs: jax.Array) -> _energy.Linearization:
     return particle_map(lambda X: _energy.linearize(problem, X), Xs, batch_size=MAP_BATCH)
 
