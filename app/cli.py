@@ -388,6 +388,7 @@ def plan_main(argv: Sequence[str] | None = None) -> int:
     # its executables too, so that a warm start skips tracing them.
     defaults.enable_jax_cache(defaults.jax_cache_dir(args.cache_dir))
     defaults.enable_executable_cache(args.cache_dir)
+    defaults.enable_native_cache(args.cache_dir)
     try:
         config = defaults.plan_config(args.method, args.preset, **plan_overrides(args))
         steps = args.steps if args.steps is not None else defaults.steps(args.preset)

@@ -13,7 +13,8 @@ optimiser) is found by ``tsvec plan`` instead of being prepared again, and the o
   persistent XLA compilation cache in its ``jax/`` folder unless ``$TSVEC_JAX_CACHE`` says
   otherwise, and the planner's compiled executables (``tsvec plan`` and ``tsvec serve`` load
   them without tracing: :func:`enable_executable_cache`) in its ``executables/`` folder unless
-  ``$TSVEC_EXECUTABLE_CACHE`` names another (``0``: off);
+  ``$TSVEC_EXECUTABLE_CACHE`` names another (``0``: off), and the native CPU kernels built
+  from their C++ source in its ``native/`` folder (:func:`enable_native_cache`);
 * the studio's working folder (uploads, results, status.json): ``$TSVEC_STUDIO_DATA_DIR`` or
   ``~/.local/share/tsvec``.
 
@@ -114,6 +115,16 @@ def enable_executable_cache(cache: str | os.PathLike | None = None) -> Path | No
     return set_executable_cache(base / "executables")
 
 
+def enable_native_cache(cache: str | os.PathLike | None = None) -> Path:
+    """Keep the native CPU kernels (``tsvec_core.native_status``: built once per machine from
+    their C++ source) in ``native/`` of the cache folder (``cache`` if given, else
+    :func:`cache_dir`) instead of a temporary folder. ``$TSVEC_NATIVE=off`` turns them off."""
+    from tsvec_core import set_native_cache
+
+    base = Path(cache).expanduser() if cache is not None else cache_dir()
+    return set_native_cache(base / "native")
+
+
 __all__ = [
     "METHOD",
     "PRESET",
@@ -124,6 +135,7 @@ __all__ = [
     "cache_dir",
     "enable_executable_cache",
     "enable_jax_cache",
+    "enable_native_cache",
     "jax_cache_dir",
     "plan_config",
     "steps",

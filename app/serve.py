@@ -226,6 +226,7 @@ def _enable_jax_cache(cache_dir: Path) -> None:
         logging.getLogger("tsvec.serve").warning("no JAX compilation cache in this JAX")
     # The planner's executables too: a warm start's JIT warm-up then skips tracing them.
     defaults.enable_executable_cache(cache_dir)
+    defaults.enable_native_cache(cache_dir)
 
 
 def _make_studio(Studio, StudioOptions, data_dir: Path, args, scene_cfg, sdf_cfg):

@@ -27,6 +27,10 @@ from ._io import save_colored_ply as save_colored_ply
 from ._lie import so3_matrix_from_wxyz as so3_matrix_from_wxyz
 from ._lie import so3_wxyz_from_matrix as so3_wxyz_from_matrix
 from ._metrics import trajectory_metrics as trajectory_metrics
+from ._native import ENV_NATIVE as ENV_NATIVE
+from ._native import NativeStatus as NativeStatus
+from ._native import native_status as native_status
+from ._native import set_native_cache as set_native_cache
 from ._optimizers._registry import METHODS as METHODS
 from ._optimizers._registry import Method as Method
 from ._optimizers._registry import method_spec as method_spec

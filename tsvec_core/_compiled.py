@@ -11,7 +11,8 @@ before. The key:
 
 * the jax/jaxlib versions and those of the libraries the traced code calls, the backend and
   its devices, JAX's configuration and ``XLA_FLAGS``;
-* the hash of the ``tsvec_core`` sources (taken at import);
+* the hash of the ``tsvec_core`` sources, C++ kernels included (taken at import), and whether
+  the native kernels are in use (:mod:`._native`: a stored program calls them);
 * the function's name, and the arguments' pytree structure with its static fields (a static
   callable by its module and qualified name) and every leaf's shape, dtype and weak type.
 
@@ -47,6 +48,7 @@ import jax
 import numpy as np
 
 from ._devices import particle_mesh
+from ._native import KERNELS, native_available
 
 #: Bump when the entry format or the key changes meaning.
 _FORMAT = 1
@@ -77,10 +79,10 @@ class _Uncacheable(Exception):
 
 
 def _source_hash() -> str:
-    """sha256 of every ``.py`` file of the package (a code change is a new key)."""
+    """sha256 of every ``.py`` and ``.cc`` file of the package (a code change is a new key)."""
     h = hashlib.sha256()
     root = Path(__file__).resolve().parent
-    for path in sorted(root.rglob("*.py")):
+    for path in sorted([*root.rglob("*.py"), *root.rglob("*.cc")]):
         h.update(str(path.relative_to(root)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()
@@ -126,6 +128,8 @@ def _environment() -> str:
             "machine": platform.machine(),
             "config": config,
             "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            # Programs traced with the native kernels call them; without, they must not be found.
+            "native": native_available(),
         },
         sort_keys=True,
     )
@@ -242,7 +246,8 @@ class CachedJit:
         try:
             avals = [jax.typeof(x) for x in leaves]
             specs = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type) for a in avals]
-            exported = jax.export.export(jax.jit(flat))(*specs)
+            checks = [jax.export.DisabledSafetyCheck.custom_call(name) for name in KERNELS]
+            exported = jax.export.export(jax.jit(flat), disabled_checks=checks)(*specs)
             # Exported's own serialize() needs the flatbuffers package; its fields pickle (all
             # but the VJP rule, which a forward-only call never asks for).
             fields = {

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import jax_dataclasses as jdc
 
 from . import _lie
+from ._basis_ops import basis_contract, basis_sum
 from ._lie_jacobians import se3_jl_inv, se3_jr_inv
 from ._problem import Problem
 
@@ -164,7 +165,7 @@ def coverage_coefficients(problem: Problem, X: jax.Array, idx: jax.Array | None 
     _, _, w = _footprint(problem, _lie.translation(X), idx)
     m = problem.mass[idx]
     D = jnp.sum(w * m) + _D_EPS
-    c = jnp.einsum("tk,tks->s", w, problem.basis[idx]) / D
+    c = basis_sum(problem.basis, idx, w) / D
     return c, D
 
 
@@ -189,12 +190,11 @@ def _ergodic_jacobian(problem: Problem, X: jax.Array, idx: jax.Array):
     pos = _lie.translation(X)
     _, diff, w = _footprint(problem, pos, idx)
     m = problem.mass[idx]  # (T, K)
-    Bg = problem.basis[idx]  # (T, K, S)
     D = jnp.sum(w * m) + _D_EPS
     R = jax.vmap(lambda q: _lie.se3(q).rotation().as_matrix())(X)  # (T, 3, 3)
     dw = w[..., None] * diff / problem.footprint_sigma**2  # (T, K, 3) ∂κ/∂p
     dw_v = jnp.einsum("tkd,tde->tek", dw, R)  # (T, 3, K) ∂κ/∂v
-    G = jnp.einsum("tak,tks->tas", jnp.concatenate([w[:, None], dw_v], axis=1), Bg)
+    G = basis_contract(problem.basis, idx, jnp.concatenate([w[:, None], dw_v], axis=1))
     c = jnp.sum(G[:, 0], axis=0) / D
     dc_dv = (G[:, 1:] - jnp.einsum("tk,tek->te", m, dw_v)[..., None] * c) / D  # (T, 3, S)
     scale = _ergodic_scale(problem)

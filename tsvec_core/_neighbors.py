@@ -35,6 +35,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from ._basis_ops import select_smallest
 from ._errors import TsvecInputError
 
 
@@ -234,6 +235,6 @@ def knn(
     # Exact selection among the candidates. lax.top_k dominates the cost on CPU, ~linearly in k
     # (it sorts its k outputs); the exact pure-XLA alternatives we timed (bit-bisection threshold
     # + compaction, sorts) are slower: benchmarks/bench_knn.py, docs/scene.md. Cheap on a GPU.
-    neg, pos = jax.lax.top_k(-d2, k)
+    pos, d2k = select_smallest(d2, k)
     idx = jnp.take_along_axis(cand, pos, axis=1)
-    return idx.reshape(*batch, k), (-neg).reshape(*batch, k)
+    return idx.reshape(*batch, k), d2k.reshape(*batch, k)

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import jax_dataclasses as jdc
 import numpy as np
 
+from ._basis_ops import select_smallest
 from ._errors import TsvecInputError
 
 
@@ -89,8 +90,7 @@ class Problem:
 
             return grid_knn(self.grid, self.points, queries, self.knn_k)
         d2_all = jnp.sum((queries[..., None, :] - self.points) ** 2, axis=-1)
-        neg, idx = jax.lax.top_k(-d2_all, self.knn_k)
-        return idx, -neg
+        return select_smallest(d2_all, self.knn_k)
 
 
 def problem_from_arrays(

@@ -211,8 +211,10 @@ def bench_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def configure_jax(cache: str | None) -> None:
-    """Persistent XLA compilation cache (``--jax-cache``) for this process and Ray workers."""
+    """Persistent XLA compilation cache (``--jax-cache``) for this process and Ray workers, and
+    the native kernels' folder (each worker builds them for its own CPU once)."""
     defaults.enable_jax_cache(cache or defaults.jax_cache_dir())
+    defaults.enable_native_cache()
 
 
 def bench_main(argv: Sequence[str] | None = None) -> int:
