@@ -228,3 +228,16 @@ def test_build_is_cached_per_key(tmp_path, monkeypatch):
     again, seconds2 = _native._build()
     assert again == path and seconds2 == 0.0
     assert not list(tmp_path.glob(".build-*"))  # no temporary file left behind
+
+
+@needs_native
+def test_a_library_others_could_write_is_not_loaded(tmp_path, monkeypatch):
+    monkeypatch.setattr(_native, "_cache", tmp_path / "native")
+    path, _ = _native._build()
+    path.chmod(0o777)
+    with pytest.raises(PermissionError, match="writable by others"):
+        _native._build()
+    path.chmod(0o755)
+    (tmp_path / "native").chmod(0o777)
+    with pytest.raises(PermissionError, match="writable by others"):
+        _native._build()

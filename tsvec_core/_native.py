@@ -12,7 +12,8 @@ targets:
 * the library is kept in :func:`native_cache` (``set_native_cache``; the app uses its cache
   folder, otherwise a per-user temporary folder) under a key of the source, the compiler and
   its version, the flags, jaxlib's version and the CPU (``-march=native`` code runs only on
-  the CPU it was built for); written atomically, so concurrent processes agree;
+  the CPU it was built for); written atomically, so concurrent processes agree, and loaded only
+  when the folder and the file belong to this user and nobody else can write them;
 * ``$TSVEC_NATIVE`` chooses: ``auto`` (default) uses the kernels when they build and the JAX
   path otherwise, with one warning saying why; ``off`` never builds them; ``require`` raises
   when they cannot be built (CI uses it so that the fast path is the tested one).
@@ -163,6 +164,20 @@ def _cpu_signature() -> str:
         return platform.processor()
 
 
+def _check_private(path: Path) -> None:
+    """Refuse to load code that someone else could have written (a shared temporary folder)."""
+    st = path.stat()
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        raise PermissionError(f"{path} belongs to another user: not loaded")
+    if st.st_mode & 0o022:
+        raise PermissionError(f"{path} is writable by others: not loaded")
+
+
+def _private_folder(folder: Path) -> None:
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    _check_private(folder)
+
+
 def _build() -> tuple[Path, float]:
     """The library's path (built now if missing) and the seconds the build took (0: cached)."""
     import jax
@@ -187,10 +202,11 @@ def _build() -> tuple[Path, float]:
         key.update(part)
         key.update(b"\0")
     folder = native_cache()
+    _private_folder(folder)
     path = folder / f"tsvec_native-{key.hexdigest()[:32]}.so"
     if path.exists():
+        _check_private(path)
         return path, 0.0
-    folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     fd, tmp = tempfile.mkstemp(prefix=".build-", suffix=".so", dir=folder)
     os.close(fd)
@@ -202,6 +218,7 @@ def _build() -> tuple[Path, float]:
                 cmd, capture_output=True, text=True, timeout=_BUILD_TIMEOUT_S, check=False
             )
             if r.returncode == 0:
+                os.chmod(tmp, 0o755)
                 os.replace(tmp, path)
                 return path, time.perf_counter() - t0
             tail = [ln for ln in r.stderr.splitlines() if "error" in ln.lower()][-3:]
