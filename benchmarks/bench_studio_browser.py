@@ -58,6 +58,7 @@ def main() -> int:
 
     defaults.enable_jax_cache()  # as `tsvec serve` does
     defaults.enable_executable_cache()
+    defaults.enable_native_cache()  # the C++ kernels: built here on a cold start
 
     shots = Path(a.shots)
     shots.mkdir(parents=True, exist_ok=True)

@@ -29,6 +29,7 @@ from app.studio.server import Studio, StudioOptions  # noqa: E402
 
 defaults.enable_jax_cache()
 defaults.enable_executable_cache()  # as `tsvec serve` does
+defaults.enable_native_cache()  # the C++ kernels: built here on a cold start
 studio = Studio(StudioOptions(data_dir=tempfile.mkdtemp(prefix="tsvec-cold-data-"), port=0))
 studio.wait_scene_ready(900)
 t_scene = time.monotonic() - t0
