@@ -18,8 +18,6 @@ the native path (nothing in tsvec uses it).
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 
@@ -44,6 +42,43 @@ def _on_cpu(native, reference, *args):
     return jax.lax.platform_dependent(*args, cpu=native, default=reference)
 
 
+def _ffi(name: str, out_batch):
+    """The native kernel ``name`` as a function of (basis, idx, x); ``out_batch(x)``: the result's
+    leading shape (before S)."""
+
+    def call(basis, idx, x):
+        out = jax.ShapeDtypeStruct((*out_batch(x), basis.shape[-1]), jnp.float32)
+        fn = jax.ffi.ffi_call(name, out, vmap_method="expand_dims")
+        return fn(basis.astype(jnp.float32), idx.astype(jnp.int32), x.astype(jnp.float32))
+
+    return call
+
+
+def _native_op(native, reference, bwd):
+    """``native`` on the CPU, ``reference`` elsewhere, with the VJP ``bwd(basis, idx, x, g)`` →
+    (d basis, d x) (the kernels are not differentiable by JAX)."""
+
+    @jax.custom_vjp
+    def op(basis, idx, x):
+        return _on_cpu(native, reference, basis, idx, x)
+
+    def fwd(basis, idx, x):
+        return op(basis, idx, x), (basis, idx, x)
+
+    def back(res, g):
+        dbasis, dx = bwd(*res, g)
+        return dbasis, None, dx
+
+    op.defvjp(fwd, back)
+    return op
+
+
+def _scatter_rows(basis, idx, contrib):
+    """``d basis``: each (…, S) row of ``contrib`` (shaped like ``idx`` + (S,)) added to its row."""
+    rows = contrib.reshape(-1, basis.shape[-1])
+    return jnp.zeros_like(basis).at[idx.reshape(-1)].add(rows)
+
+
 # ----------------------------------------------------------------------------- basis_contract
 
 
@@ -51,31 +86,15 @@ def _contract_jax(basis, idx, A):
     return jnp.einsum("...tak,...tks->...tas", A, basis[idx])
 
 
-def _contract_native(basis, idx, A):
-    out = jax.ShapeDtypeStruct((*A.shape[:-1], basis.shape[-1]), jnp.float32)
-    call = jax.ffi.ffi_call("tsvec_basis_contract", out, vmap_method="expand_dims")
-    return call(basis.astype(jnp.float32), idx.astype(jnp.int32), A.astype(jnp.float32))
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=())
-def _contract(basis, idx, A):
-    return _on_cpu(_contract_native, _contract_jax, basis, idx, A)
-
-
-def _contract_fwd(basis, idx, A):
-    return _contract(basis, idx, A), (basis, idx, A)
-
-
-def _contract_bwd(res, g):
-    basis, idx, A = res
-    # ∂/∂A: Σ_s g[t, r, s] · basis[idx[t, k], s]; ∂/∂basis: scatter of A ⊗ g onto the rows.
+def _contract_bwd(basis, idx, A, g):
+    # ∂/∂A: Σ_s g[t, r, s] · basis[idx[t, k], s]; ∂/∂basis: A ⊗ g scattered onto the rows.
     dA = jnp.einsum("...tas,...tks->...tak", g, basis[idx])
-    contrib = jnp.einsum("...tak,...tas->...tks", A, g)
-    dbasis = jnp.zeros_like(basis).at[idx.reshape(-1)].add(contrib.reshape(-1, basis.shape[-1]))
-    return dbasis, None, dA
+    return _scatter_rows(basis, idx, jnp.einsum("...tak,...tas->...tks", A, g)), dA
 
 
-_contract.defvjp(_contract_fwd, _contract_bwd)
+_contract = _native_op(
+    _ffi("tsvec_basis_contract", lambda A: A.shape[:-1]), _contract_jax, _contract_bwd
+)
 
 
 def basis_contract(basis: jax.Array, idx: jax.Array, A: jax.Array, impl: str | None = None):
@@ -101,32 +120,14 @@ def _sum_jax(basis, idx, w):
     return jnp.einsum("...qk,...qks->...s", w, basis[idx])
 
 
-def _sum_native(basis, idx, w):
-    out = jax.ShapeDtypeStruct((*w.shape[:-2], basis.shape[-1]), jnp.float32)
-    call = jax.ffi.ffi_call("tsvec_basis_sum", out, vmap_method="expand_dims")
-    return call(basis.astype(jnp.float32), idx.astype(jnp.int32), w.astype(jnp.float32))
-
-
-@jax.custom_vjp
-def _sum(basis, idx, w):
-    return _on_cpu(_sum_native, _sum_jax, basis, idx, w)
-
-
-def _sum_fwd(basis, idx, w):
-    return _sum(basis, idx, w), (basis, idx, w)
-
-
-def _sum_bwd(res, g):
-    basis, idx, w = res
+def _sum_bwd(basis, idx, w, g):
     # ∂/∂w[q, k] = (basis · g)[idx[q, k]] (one matrix-vector product, then a gather of scalars).
     proj = jnp.einsum("ps,...s->...p", basis, g)
     dw = jnp.take_along_axis(proj, idx.reshape(*idx.shape[:-2], -1), axis=-1).reshape(idx.shape)
-    contrib = w[..., None] * g[..., None, None, :]
-    dbasis = jnp.zeros_like(basis).at[idx.reshape(-1)].add(contrib.reshape(-1, basis.shape[-1]))
-    return dbasis, None, dw
+    return _scatter_rows(basis, idx, w[..., None] * g[..., None, None, :]), dw
 
 
-_sum.defvjp(_sum_fwd, _sum_bwd)
+_sum = _native_op(_ffi("tsvec_basis_sum", lambda w: w.shape[:-2]), _sum_jax, _sum_bwd)
 
 
 def basis_sum(basis: jax.Array, idx: jax.Array, w: jax.Array, impl: str | None = None):
