@@ -241,3 +241,16 @@ def test_a_library_others_could_write_is_not_loaded(tmp_path, monkeypatch):
     (tmp_path / "native").chmod(0o777)
     with pytest.raises(PermissionError, match="writable by others"):
         _native._build()
+
+
+@needs_native
+def test_a_damaged_cached_library_is_rebuilt(tmp_path):
+    env = {_native.ENV_NATIVE: "require", "TMPDIR": str(tmp_path)}
+    first = _fresh(env, _PROBE)
+    assert first.returncode == 0 and "STATUS True require built" in first.stdout, first.stderr
+    (lib,) = tmp_path.glob("tsvec-native-*/*.so")
+    lib.write_bytes(b"not a shared library")  # a truncated write, a full disk
+    again = _fresh(env, _PROBE)
+    assert again.returncode == 0, again.stderr
+    assert "STATUS True require built" in again.stdout and "VALUE 24.0" in again.stdout
+    assert lib.read_bytes()[:4] == b"\x7fELF"

@@ -128,7 +128,15 @@ def _load() -> NativeStatus:
         return NativeStatus(False, mode, f"{ENV_NATIVE}=off")
     try:
         path, seconds = _build()
-        lib = ctypes.CDLL(str(path))
+        try:
+            lib = ctypes.CDLL(str(path))
+        except OSError:
+            if seconds:  # built just now: a real failure
+                raise
+            # A cached library that does not load (truncated by a full disk, say): build again.
+            path.unlink(missing_ok=True)
+            path, seconds = _build()
+            lib = ctypes.CDLL(str(path))
         import jax
 
         for name in KERNELS:
