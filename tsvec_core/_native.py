@@ -104,6 +104,12 @@ def native_status() -> NativeStatus:
     with _lock:
         if _status is None:
             _status = _load()
+            if _status.build_seconds:
+                _log.info(
+                    "tsvec_core: native CPU kernels built in %.1f s: %s",
+                    _status.build_seconds,
+                    _status.library,
+                )
             if not _status.available and _status.mode == "auto":
                 _log.warning(
                     "tsvec_core: native CPU kernels not used (%s); the JAX path is "
