@@ -76,6 +76,16 @@ def test_kernels_under_vmap_match_their_batched_call():
 
 
 @needs_native
+def test_kernels_vmapped_over_the_basis_too():
+    basis, idx, A = _data(60, 41, (3,), 6, 7, 4, seed=4)
+    bases = jnp.stack([basis, 2.0 * basis, -basis])  # one problem per batch element
+    for fn, x in ((_basis_ops.basis_contract, A), (_basis_ops.basis_sum, A[..., 2, :])):
+        got = jax.vmap(lambda b, i, y, fn=fn: fn(b, i, y, impl="native"))(bases, idx, x)
+        ref = jax.vmap(lambda b, i, y, fn=fn: fn(b, i, y, impl="jax"))(bases, idx, x)
+        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5 * float(jnp.abs(ref).max()))
+
+
+@needs_native
 @pytest.mark.parametrize("op", ["contract", "sum"])
 def test_gradients_match_jax(op):
     basis, idx, A = _data(30, 19, (2,), 4, 5, 3, seed=1)

@@ -9,7 +9,8 @@
 // float32 arithmetic in a fixed order: no threads (the caller splits particles over devices),
 // no fast-math.
 //
-// Shapes: leading batch dimensions (from vmap) are flattened; the basis may carry leading 1s.
+// Shapes: leading batch dimensions (from vmap) are flattened; the basis carries leading 1s, or
+// the indices' own batch (a vmap over problems).
 #include <algorithm>
 #include <cstdint>
 #include <cstring>
@@ -98,14 +99,21 @@ void contract_row_any(const float* B, int64_t S, int64_t P, const int32_t* n, in
   }
 }
 
-ffi::Error check_basis(const ffi::Buffer<ffi::F32>& basis, int64_t* P, int64_t* S) {
+// The basis is (..., P, S): leading dimensions all 1 (one basis for every row), or equal to
+// idx's leading dimensions (a vmap over problems: one basis per batch element), *nb of them.
+ffi::Error check_basis(const ffi::Buffer<ffi::F32>& basis, const ffi::Buffer<ffi::S32>& idx,
+                       int64_t* P, int64_t* S, int64_t* nb) {
   auto d = basis.dimensions();
-  if (d.size() < 2) return ffi::Error::InvalidArgument("basis must be (P, S)");
-  for (size_t i = 0; i + 2 < d.size(); ++i)
-    if (d[i] != 1) return ffi::Error::InvalidArgument("the basis must not be batched");
+  auto id = idx.dimensions();
+  if (d.size() < 2 || id.size() < 2) return ffi::Error::InvalidArgument("basis must be (P, S)");
   *P = d[d.size() - 2];
   *S = d[d.size() - 1];
   if (*P < 1 || *S < 1) return ffi::Error::InvalidArgument("empty basis");
+  *nb = basis.element_count() / (*P * *S);
+  if (*nb == 1) return ffi::Error::Success();
+  bool same = d.size() == id.size();
+  for (size_t i = 0; same && i + 2 < d.size(); ++i) same = d[i] == id[i];
+  if (!same) return ffi::Error::InvalidArgument("the basis' batch differs from the indices'");
   return ffi::Error::Success();
 }
 
@@ -114,8 +122,8 @@ ffi::Error check_basis(const ffi::Buffer<ffi::F32>& basis, int64_t* P, int64_t* 
 // G[..., t, r, :] = sum_k A[..., t, r, k] * basis[idx[..., t, k], :]
 static ffi::Error BasisContract(ffi::Buffer<ffi::F32> basis, ffi::Buffer<ffi::S32> idx,
                                 ffi::Buffer<ffi::F32> A, ffi::ResultBuffer<ffi::F32> G) {
-  int64_t P, S;
-  if (auto e = check_basis(basis, &P, &S); e.failure()) return e;
+  int64_t P, S, nb;
+  if (auto e = check_basis(basis, idx, &P, &S, &nb); e.failure()) return e;
   auto id = idx.dimensions();
   auto ad = A.dimensions();
   if (id.size() < 1 || ad.size() < 2) return ffi::Error::InvalidArgument("bad idx/A rank");
@@ -133,18 +141,19 @@ static ffi::Error BasisContract(ffi::Buffer<ffi::F32> basis, ffi::Buffer<ffi::S3
   const int32_t* I = idx.typed_data();
   const float* a = A.typed_data();
   float* g = G->typed_data();
+  const int64_t per_basis = rows / nb;  // idx's (…, T) rows of one batch element
   for (int64_t q = 0; q < rows; ++q)
-    contract_row_any(B, S, P, I + q * K, K, R, a + q * R * K, g + q * R * S);
+    contract_row_any(B + (q / per_basis) * P * S, S, P, I + q * K, K, R, a + q * R * K,
+                     g + q * R * S);
   return ffi::Error::Success();
 }
 
 // c[..., :] = sum_{q, k} w[..., q, k] * basis[idx[..., q, k], :]
 static ffi::Error BasisSum(ffi::Buffer<ffi::F32> basis, ffi::Buffer<ffi::S32> idx,
                            ffi::Buffer<ffi::F32> w, ffi::ResultBuffer<ffi::F32> c) {
-  int64_t P, S;
-  if (auto e = check_basis(basis, &P, &S); e.failure()) return e;
+  int64_t P, S, nb;
+  if (auto e = check_basis(basis, idx, &P, &S, &nb); e.failure()) return e;
   auto id = idx.dimensions();
-  if (id.size() < 2) return ffi::Error::InvalidArgument("idx must be (..., Q, K)");
   const int64_t QK = id[id.size() - 1] * id[id.size() - 2];
   if (w.element_count() != idx.element_count())
     return ffi::Error::InvalidArgument("w and idx disagree");
@@ -158,8 +167,10 @@ static ffi::Error BasisSum(ffi::Buffer<ffi::F32> basis, ffi::Buffer<ffi::S32> id
     return ffi::Error::InvalidArgument("the result disagrees with the batch");
   const float* B = basis.typed_data();
   // One "row" of QK neighbours contracted with one weight row: contract_row<1> over all q·k.
+  const int64_t per_basis = batch / nb;
   for (int64_t b = 0; b < batch; ++b)
-    contract_row<1>(B, S, P, idx.typed_data() + b * QK, QK, w.typed_data() + b * QK, out + b * S);
+    contract_row<1>(B + (b / per_basis) * P * S, S, P, idx.typed_data() + b * QK, QK,
+                    w.typed_data() + b * QK, out + b * S);
   return ffi::Error::Success();
 }
 
