@@ -183,8 +183,9 @@ def _ergodic_jacobian(problem: Problem, X: jax.Array, idx: jax.Array):
 
     ``∂c/∂p_t = (1/D) Σ_k (B_{n_tk} − c m_{n_tk}) ⊗ ∂κ_tk/∂p_t`` with
     ``∂κ/∂p = κ (v − p)/σ²``; the right perturbation moves the position by ``R_t v``. The
-    gathered basis slab (T, K, S) is read once: one batched (4 × K)·(K × S) product per waypoint
-    gives both ``Σ_k κ_tk B_{n_tk}`` (for c) and ``Σ_k (R_tᵀ∂κ_tk/∂p) B_{n_tk}`` (2× cheaper than
+    neighbours' basis rows are read once: one (4 × K)·(K × S) contraction per waypoint
+    (:func:`._basis_ops.basis_contract`, a native kernel on the CPU) gives both
+    ``Σ_k κ_tk B_{n_tk}`` (for c) and ``Σ_k (R_tᵀ∂κ_tk/∂p) B_{n_tk}`` (2× cheaper than
     contracting into an (S, T, 3) layout, measured).
     """
     pos = _lie.translation(X)
