@@ -93,7 +93,9 @@ def _child(kind: str, scene_name: str, steps: int, n: int, iters: int, variant: 
 def _run(devices: int | None, *args) -> dict | None:
     env = dict(os.environ)
     if devices is not None:
-        env["TSVEC_CPU_DEVICES"] = str(devices)
+        from tsvec_core import ENV_CPU_DEVICES
+
+        env[ENV_CPU_DEVICES] = str(devices)
     out = subprocess.run(
         [sys.executable, __file__, "--child", *map(str, args)],
         capture_output=True,

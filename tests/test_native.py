@@ -9,6 +9,7 @@ there they cannot be skipped.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -167,8 +168,6 @@ def test_mode_setting(monkeypatch):
 
 
 def _fresh(env: dict, code: str) -> subprocess.CompletedProcess:
-    import os
-
     return subprocess.run(
         [sys.executable, "-c", code],
         env={**os.environ, **env},
